@@ -1,0 +1,42 @@
+//! `vservo`: the launcher of the vservo visual-servoing stack.
+//!
+//! Each subcommand lives in its own module under `src/cli/`.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "vservo",
+    version,
+    about = "Visual servoing of a dual-arm fabric cell"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Latency benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Internal: the peer process of `bench ipc`.
+    #[command(hide = true)]
+    IpcPeer(cli::bench_ipc::PeerArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Cross-process ping-pong latency: iceoryx2 against a Unix domain socket.
+    Ipc(cli::bench_ipc::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
+        Command::IpcPeer(args) => cli::bench_ipc::peer(args),
+    }
+}
