@@ -406,8 +406,10 @@ pub struct ControllerStatus {
     pub _reserved2: u32,
     /// Age of the newest accepted correction at the last cycle (`u64::MAX`: none yet).
     pub correction_age_ns: u64,
-    /// Sequence number of the newest accepted correction.
+    /// Sequence number of the newest correction received (valid or not).
     pub correction_seq: u64,
+    /// Corrections received since start-up (valid or not).
+    pub corrections_received: u64,
     pub wake_latency: LatencySummary,
     pub compute: LatencySummary,
 }
@@ -430,6 +432,7 @@ impl ControllerStatus {
             _reserved2: 0,
             correction_age_ns: u64::MAX,
             correction_seq: 0,
+            corrections_received: 0,
             wake_latency: LatencySummary::default(),
             compute: LatencySummary::default(),
         }
@@ -600,7 +603,7 @@ assert_size!(RobotState, 24 + 2 * 296);
 assert_size!(PoseCorrection, 56 + 96);
 assert_size!(FrameHeader, 40);
 assert_size!(LatencySummary, 32);
-assert_size!(ControllerStatus, 72 + 64);
+assert_size!(ControllerStatus, 80 + 64);
 assert_size!(OperatorCommand, 24 + 96);
 assert_size!(CommandReply, 32);
 assert_size!(bus::DriveOutput, 16);

@@ -46,8 +46,14 @@ pub struct ReqResSpec {
     pub max_nodes: usize,
 }
 
-/// rt-controller -> anyone, every control cycle.
-pub const ROBOT_STATE: PubSubSpec = PubSubSpec::latest("vservo/robot_state");
+/// rt-controller -> anyone, every control cycle. Subscribers may ask for a buffer of up to 64
+/// states: perception keeps a short history to match each frame to the poses at its capture time.
+pub const ROBOT_STATE: PubSubSpec = PubSubSpec {
+    subscriber_max_buffer_size: ROBOT_STATE_MAX_BUFFER,
+    ..PubSubSpec::latest("vservo/robot_state")
+};
+/// Largest subscriber buffer of [`ROBOT_STATE`].
+pub const ROBOT_STATE_MAX_BUFFER: usize = 64;
 /// perception -> rt-controller, once per processed frame.
 pub const POSE_CORRECTION: PubSubSpec = PubSubSpec::latest("vservo/pose_correction");
 /// camera (real or simulated) -> perception: [`crate::FrameHeader`] plus `[u8]` pixels.
