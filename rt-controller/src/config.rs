@@ -1,0 +1,1330 @@
+//! The controller's TOML configuration, validated entirely before any drive is enabled.
+//!
+//! [`Config::load`] reads a file, [`Config::parse`] a string. Both reject, with an error that
+//! names the file, the key path, the value and what was expected:
+//! - an unknown key (every table is `deny_unknown_fields`),
+//! - a missing required field or a value of the wrong type,
+//! - a value out of its accepted range,
+//! - an inconsistent pair (a decelerate threshold not below the halt threshold, a stale
+//!   timeout longer than the pose history covers, a HAL backend without its settings section).
+//!
+//! The file is in human units (mm, deg, ms); [`Config::params`] turns a validated config into
+//! [`Params`], the SI, fixed-size form the hard loop consumes.
+//!
+//! # Example
+//! ```
+//! let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml"))?;
+//! let config = rt_controller::config::Config::parse(&text, "config/sim.toml")?;
+//! assert_eq!(config.rate_hz, 1000);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use std::fmt;
+use std::path::Path;
+
+use ipc_types::{NUM_ARMS, NUM_JOINTS, POSE_DIM, ServoLaw, axis};
+use serde::Deserialize;
+
+use crate::history::HISTORY_CAPACITY;
+use hal::kinematics::ArmModel;
+
+/// A configuration mistake, with everything a person needs to fix it.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax error, unknown key, missing field or wrong type.
+    #[error("{file}: key `{path}`: {message}")]
+    Parse {
+        file: String,
+        /// Dotted key path (`limits.force_n`, `arms[1].name`); `.` for the document root.
+        path: String,
+        message: String,
+    },
+    /// A value outside its accepted range.
+    #[error("{file}: key `{path}` = {value}: out of range, expected {expected}")]
+    OutOfRange {
+        file: String,
+        path: String,
+        value: String,
+        expected: String,
+    },
+    /// Two values that cannot hold together.
+    #[error("{file}: key `{path}` = {value} is inconsistent with {other}: {expected}")]
+    Inconsistent {
+        file: String,
+        path: String,
+        value: String,
+        /// The other key and its value.
+        other: String,
+        expected: String,
+    },
+}
+
+fn default_rate_hz() -> u32 {
+    1000
+}
+fn default_law() -> LawName {
+    LawName::Cnn
+}
+fn default_active_axes() -> Vec<AxisName> {
+    vec![AxisName::X, AxisName::Y, AxisName::Rz]
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Control rate, 125..=4000 Hz.
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: u32,
+    /// Law used when a run does not name one (`rt-controller --servo`).
+    #[serde(default = "default_law")]
+    pub default_law: LawName,
+    /// Servoed axes; the others are held at the reference pose. Default x, y, rz.
+    #[serde(default = "default_active_axes")]
+    pub active_axes: Vec<AxisName>,
+    /// Exactly two arms, A then B.
+    pub arms: Vec<ArmConfig>,
+    #[serde(default)]
+    pub gains: Gains,
+    pub limits: Limits,
+    #[serde(default)]
+    pub task_space: TaskSpace,
+    #[serde(default)]
+    pub timeouts: Timeouts,
+    #[serde(default)]
+    pub singularity: Singularity,
+    #[serde(default)]
+    pub dls: Dls,
+    #[serde(default)]
+    pub camera: CameraConfig,
+    #[serde(default)]
+    pub rt: RtConfig,
+    pub hal: HalConfig,
+}
+
+/// A servo law by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LawName {
+    Cnn,
+    Pbvs,
+    Ibvs,
+}
+
+impl From<LawName> for ServoLaw {
+    fn from(l: LawName) -> Self {
+        match l {
+            LawName::Cnn => ServoLaw::Cnn,
+            LawName::Pbvs => ServoLaw::Pbvs,
+            LawName::Ibvs => ServoLaw::Ibvs,
+        }
+    }
+}
+
+/// A pose component by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AxisName {
+    X,
+    Y,
+    Z,
+    Rx,
+    Ry,
+    Rz,
+}
+
+impl AxisName {
+    /// The [`ipc_types::axis`] bit.
+    pub fn bit(self) -> u8 {
+        match self {
+            AxisName::X => axis::X,
+            AxisName::Y => axis::Y,
+            AxisName::Z => axis::Z,
+            AxisName::Rx => axis::RX,
+            AxisName::Ry => axis::RY,
+            AxisName::Rz => axis::RZ,
+        }
+    }
+}
+
+/// A pose in human units: mm and fixed-axis degrees `R = Rz * Ry * Rx`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseMmDeg {
+    pub pos_mm: [f64; 3],
+    pub rot_deg: [f64; 3],
+}
+
+/// Kinematic models an arm may name.
+pub const BUILTIN_MODELS: [&str; 1] = ["vs068"];
+
+/// One arm.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    pub name: String,
+    /// The kinematic model, one of [`BUILTIN_MODELS`] (`hal::kinematics`).
+    pub model: String,
+    /// Joint limits in deg, `[min, max]` per joint; default: the model's.
+    #[serde(default)]
+    pub joint_limits_deg: Option<[[f64; 2]; NUM_JOINTS]>,
+    /// The arm's base frame in the cell frame (camera and world live there).
+    #[serde(default = "identity_pose")]
+    pub base_in_cell: PoseMmDeg,
+    /// Centre of the task-space box, in the arm's base frame. Absent: the pose at which
+    /// servoing starts becomes the reference.
+    #[serde(default)]
+    pub reference_pose: Option<PoseMmDeg>,
+}
+
+fn identity_pose() -> PoseMmDeg {
+    PoseMmDeg {
+        pos_mm: [0.0; 3],
+        rot_deg: [0.0; 3],
+    }
+}
+
+/// Servo gains.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Gains {
+    /// Paper eq. 2 gain on the servoed axes, 1/s.
+    pub lambda: f64,
+    /// Gain regulating the held axes back to the reference, 1/s.
+    pub hold: f64,
+    pub pbvs: PbvsGains,
+    pub ibvs: IbvsGains,
+}
+
+impl Default for Gains {
+    fn default() -> Self {
+        Self {
+            lambda: 1.0,
+            hold: 1.0,
+            pbvs: PbvsGains::default(),
+            ibvs: IbvsGains::default(),
+        }
+    }
+}
+
+/// One PBVS stage (seed 002: pre-grasp then grasp, each with its own gain).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PbvsStage {
+    /// P gain, 1/s.
+    pub gain: f64,
+    /// The stage is reached when the position error is below this, mm.
+    pub tolerance_mm: f64,
+    /// ... and the rotation error below this, deg.
+    pub tolerance_deg: f64,
+    /// Stage target = goal + this offset (base frame), mm.
+    #[serde(default)]
+    pub offset_mm: [f64; 3],
+}
+
+/// PBVS stages, at most [`crate::laws::MAX_STAGES`].
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PbvsGains {
+    pub stages: Vec<PbvsStage>,
+}
+
+impl Default for PbvsGains {
+    fn default() -> Self {
+        Self {
+            stages: vec![
+                PbvsStage {
+                    gain: 0.3,
+                    tolerance_mm: 1.0,
+                    tolerance_deg: 1.0,
+                    offset_mm: [0.0; 3],
+                },
+                PbvsStage {
+                    gain: 0.8,
+                    tolerance_mm: 0.02,
+                    tolerance_deg: 0.02,
+                    offset_mm: [0.0; 3],
+                },
+            ],
+        }
+    }
+}
+
+/// IBVS gain (seed 003).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IbvsGains {
+    /// Diagonal gain on the (u, v) pixel error, 1/s.
+    pub kp: [f64; 2],
+    /// Feature error below which the law stops, px.
+    pub tolerance_px: f64,
+}
+
+impl Default for IbvsGains {
+    fn default() -> Self {
+        Self {
+            kp: [0.04, 0.04],
+            tolerance_px: 0.05,
+        }
+    }
+}
+
+/// Motion and load limits.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    pub joint_velocity_rad_s: [f64; NUM_JOINTS],
+    pub joint_acceleration_rad_s2: [f64; NUM_JOINTS],
+    pub joint_jerk_rad_s3: [f64; NUM_JOINTS],
+    /// Commanded motion stops this far before a joint position limit, deg.
+    #[serde(default = "default_joint_margin")]
+    pub joint_margin_deg: f64,
+    /// Norm of the measured force above which the controller faults, N.
+    pub force_n: f64,
+    /// Norm of the measured torque above which the controller faults, N·m.
+    pub torque_nm: f64,
+}
+
+fn default_joint_margin() -> f64 {
+    2.0
+}
+
+/// Half-widths of the task-space box around each arm's reference pose.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskSpace {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub z_mm: f64,
+    pub rx_deg: f64,
+    pub ry_deg: f64,
+    pub rz_deg: f64,
+}
+
+impl Default for TaskSpace {
+    fn default() -> Self {
+        Self {
+            x_mm: 5.0,
+            y_mm: 5.0,
+            z_mm: 0.0,
+            rx_deg: 0.0,
+            ry_deg: 0.0,
+            rz_deg: 5.0,
+        }
+    }
+}
+
+/// Timeouts.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Timeouts {
+    /// A correction whose image is older than this halts the arms smoothly, ms.
+    pub stale_correction_ms: f64,
+    /// This many overruns in a row bring the arms to a safe stop (fault).
+    pub max_consecutive_overruns: u32,
+    /// Drives that are not enabled this long after `Arm` fault, ms.
+    pub enable_ms: f64,
+    /// A force/torque sample counter frozen this many cycles faults.
+    pub ft_stale_cycles: u32,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Self {
+            stale_correction_ms: 100.0,
+            max_consecutive_overruns: 10,
+            enable_ms: 2000.0,
+            ft_stale_cycles: 100,
+        }
+    }
+}
+
+/// Condition-number velocity scaling (MoveIt Servo's defaults).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Singularity {
+    pub decelerate_condition: f64,
+    pub halt_condition: f64,
+    /// Length that makes the translational rows of J commensurate with the rotational ones
+    /// before the condition number is taken, m.
+    pub characteristic_length_m: f64,
+}
+
+impl Default for Singularity {
+    fn default() -> Self {
+        Self {
+            decelerate_condition: 17.0,
+            halt_condition: 30.0,
+            characteristic_length_m: 0.3,
+        }
+    }
+}
+
+/// Damped least squares.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Dls {
+    /// Damping applied when the smallest singular value reaches zero.
+    pub damping_max: f64,
+    /// Smallest singular value below which damping ramps in.
+    pub sigma_threshold: f64,
+}
+
+impl Default for Dls {
+    fn default() -> Self {
+        Self {
+            damping_max: 0.05,
+            sigma_threshold: 0.04,
+        }
+    }
+}
+
+/// The pinhole camera of the IBVS law: fixed above the table, pose in the cell frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    pub fx_px: f64,
+    pub fy_px: f64,
+    pub cx_px: f64,
+    pub cy_px: f64,
+    pub width_px: u32,
+    pub height_px: u32,
+    /// Camera frame in the cell frame (z along the optical axis).
+    pub pose_in_cell: PoseMmDeg,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            fx_px: 600.0,
+            fy_px: 600.0,
+            cx_px: 320.0,
+            cy_px: 240.0,
+            width_px: 640,
+            height_px: 480,
+            pose_in_cell: PoseMmDeg {
+                pos_mm: [0.0, 0.0, 800.0],
+                rot_deg: [180.0, 0.0, 0.0],
+            },
+        }
+    }
+}
+
+/// Real-time settings of the loop thread.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority 1..=99; 0 leaves the default scheduler.
+    pub sched_fifo_priority: u32,
+    /// CPU to pin the loop to; absent: no pinning.
+    pub cpu: Option<u32>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` after start-up.
+    pub mlockall: bool,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self {
+            sched_fifo_priority: 80,
+            cpu: None,
+            mlockall: true,
+        }
+    }
+}
+
+/// HAL backend by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendName {
+    Sim,
+    Ethercat,
+    Canopen,
+}
+
+/// The HAL backend and its settings.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HalConfig {
+    pub backend: BackendName,
+    #[serde(default)]
+    pub sim: Option<SimBackend>,
+    #[serde(default)]
+    pub ethercat: Option<EthercatBackend>,
+    #[serde(default)]
+    pub canopen: Option<CanopenBackend>,
+}
+
+/// The simulated cell, stepped in lockstep inside the controller process.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimBackend {
+    /// `lockstep`: the world steps inside this process; `bus`: a separate world process on the
+    /// iceoryx2 sim bus.
+    pub mode: SimMode,
+    /// Seed of the simulated world.
+    #[serde(default)]
+    pub seed: u64,
+    /// Initial joint positions per arm, deg; absent: the simulator's home.
+    #[serde(default)]
+    pub initial_q_deg: Option<[[f64; NUM_JOINTS]; NUM_ARMS]>,
+}
+
+/// How the simulated cell runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimMode {
+    Lockstep,
+    Bus,
+}
+
+/// EtherCAT master settings (implemented by a later issue).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EthercatBackend {
+    pub interface: String,
+    /// Slave positions of arm A's six drives, arm B's six drives.
+    #[serde(default)]
+    pub drive_positions: Option<[[u16; NUM_JOINTS]; NUM_ARMS]>,
+    #[serde(default)]
+    pub ft_positions: Option<[u16; NUM_ARMS]>,
+}
+
+/// CANopen master settings (implemented by a later issue).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanopenBackend {
+    pub interface: String,
+    #[serde(default)]
+    pub node_ids: Option<[[u8; NUM_JOINTS]; NUM_ARMS]>,
+    #[serde(default)]
+    pub ft_base_ids: Option<[u16; NUM_ARMS]>,
+}
+
+/// Names of the joints' and pose components in key paths.
+const POSE_KEYS: [&str; POSE_DIM] = ["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"];
+
+struct Checker<'a> {
+    file: &'a str,
+}
+
+impl Checker<'_> {
+    fn range(&self, path: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(())
+        } else {
+            Err(ConfigError::OutOfRange {
+                file: self.file.to_owned(),
+                path: path.to_owned(),
+                value: fmt_f64(v),
+                expected: format!("{lo}..={hi}{unit}"),
+            })
+        }
+    }
+
+    /// `lo < v <= hi`.
+    fn positive(&self, path: &str, v: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+        if v.is_finite() && v > 0.0 && v <= hi {
+            Ok(())
+        } else {
+            Err(ConfigError::OutOfRange {
+                file: self.file.to_owned(),
+                path: path.to_owned(),
+                value: fmt_f64(v),
+                expected: format!("a value > 0 and <= {hi}{unit}"),
+            })
+        }
+    }
+
+    fn finite(&self, path: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(ConfigError::OutOfRange {
+                file: self.file.to_owned(),
+                path: path.to_owned(),
+                value: fmt_f64(v),
+                expected: "a finite number".to_owned(),
+            })
+        }
+    }
+
+    fn inconsistent(
+        &self,
+        path: &str,
+        value: impl fmt::Display,
+        other: impl fmt::Display,
+        expected: &str,
+    ) -> ConfigError {
+        ConfigError::Inconsistent {
+            file: self.file.to_owned(),
+            path: path.to_owned(),
+            value: value.to_string(),
+            other: other.to_string(),
+            expected: expected.to_owned(),
+        }
+    }
+}
+
+fn fmt_f64(v: f64) -> String {
+    format!("{v}")
+}
+
+impl Config {
+    /// Reads and validates `path`.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the file, the key, the value and what was expected.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parses and validates `text`; `file` names it in errors.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the file, the key, the value and what was expected.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
+            file: file.to_owned(),
+            path: ".".to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            ConfigError::Parse {
+                file: file.to_owned(),
+                path,
+                message: e.into_inner().to_string().trim_end().to_owned(),
+            }
+        })?;
+        config.validate(file)?;
+        Ok(config)
+    }
+
+    /// Checks every range and every pair.
+    ///
+    /// # Errors
+    /// The first mistake found, as a [`ConfigError`].
+    pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let c = Checker { file };
+        if !(125..=4000).contains(&self.rate_hz) {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "rate_hz".to_owned(),
+                value: self.rate_hz.to_string(),
+                expected: "125..=4000 Hz".to_owned(),
+            });
+        }
+        if self.active_axes.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "active_axes".to_owned(),
+                value: "[]".to_owned(),
+                expected: "at least one of \"x\", \"y\", \"z\", \"rx\", \"ry\", \"rz\"".to_owned(),
+            });
+        }
+        if self.arms.len() != NUM_ARMS {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "arms".to_owned(),
+                value: format!("{} [[arms]] tables", self.arms.len()),
+                expected: format!("exactly {NUM_ARMS} (arm A, then arm B)"),
+            });
+        }
+        for (i, arm) in self.arms.iter().enumerate() {
+            self.validate_arm(&c, i, arm)?;
+        }
+        if self.arms[0].name == self.arms[1].name {
+            return Err(c.inconsistent(
+                "arms[1].name",
+                format!("{:?}", self.arms[1].name),
+                format!("arms[0].name = {:?}", self.arms[0].name),
+                "arm names must differ",
+            ));
+        }
+
+        let g = &self.gains;
+        c.positive("gains.lambda", g.lambda, 20.0, " 1/s")?;
+        c.positive("gains.hold", g.hold, 20.0, " 1/s")?;
+        if g.pbvs.stages.is_empty() || g.pbvs.stages.len() > crate::laws::MAX_STAGES {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "gains.pbvs.stages".to_owned(),
+                value: format!("{} stages", g.pbvs.stages.len()),
+                expected: format!("1..={} stages", crate::laws::MAX_STAGES),
+            });
+        }
+        for (i, s) in g.pbvs.stages.iter().enumerate() {
+            c.positive(
+                &format!("gains.pbvs.stages[{i}].gain"),
+                s.gain,
+                20.0,
+                " 1/s",
+            )?;
+            c.positive(
+                &format!("gains.pbvs.stages[{i}].tolerance_mm"),
+                s.tolerance_mm,
+                1000.0,
+                " mm",
+            )?;
+            c.positive(
+                &format!("gains.pbvs.stages[{i}].tolerance_deg"),
+                s.tolerance_deg,
+                180.0,
+                " deg",
+            )?;
+            for (k, v) in s.offset_mm.iter().enumerate() {
+                c.range(
+                    &format!("gains.pbvs.stages[{i}].offset_mm[{k}]"),
+                    *v,
+                    -1000.0,
+                    1000.0,
+                    " mm",
+                )?;
+            }
+        }
+        for k in 0..2 {
+            c.positive(&format!("gains.ibvs.kp[{k}]"), g.ibvs.kp[k], 20.0, " 1/s")?;
+        }
+        c.positive("gains.ibvs.tolerance_px", g.ibvs.tolerance_px, 100.0, " px")?;
+
+        let l = &self.limits;
+        for j in 0..NUM_JOINTS {
+            c.positive(
+                &format!("limits.joint_velocity_rad_s[{j}]"),
+                l.joint_velocity_rad_s[j],
+                10.0,
+                " rad/s",
+            )?;
+            c.positive(
+                &format!("limits.joint_acceleration_rad_s2[{j}]"),
+                l.joint_acceleration_rad_s2[j],
+                200.0,
+                " rad/s^2",
+            )?;
+            c.positive(
+                &format!("limits.joint_jerk_rad_s3[{j}]"),
+                l.joint_jerk_rad_s3[j],
+                1.0e5,
+                " rad/s^3",
+            )?;
+        }
+        c.range(
+            "limits.joint_margin_deg",
+            l.joint_margin_deg,
+            0.0,
+            30.0,
+            " deg",
+        )?;
+        c.positive("limits.force_n", l.force_n, 2000.0, " N")?;
+        c.positive("limits.torque_nm", l.torque_nm, 500.0, " N·m")?;
+
+        let t = &self.task_space;
+        let half = [t.x_mm, t.y_mm, t.z_mm, t.rx_deg, t.ry_deg, t.rz_deg];
+        let half_max = [100.0, 100.0, 100.0, 45.0, 45.0, 45.0];
+        for k in 0..POSE_DIM {
+            let unit = if k < 3 { " mm" } else { " deg" };
+            c.range(
+                &format!("task_space.{}", POSE_KEYS[k]),
+                half[k],
+                0.0,
+                half_max[k],
+                unit,
+            )?;
+        }
+        let mask = self.axes_mask();
+        for (k, a) in [
+            AxisName::X,
+            AxisName::Y,
+            AxisName::Z,
+            AxisName::Rx,
+            AxisName::Ry,
+            AxisName::Rz,
+        ]
+        .iter()
+        .enumerate()
+        {
+            if mask & a.bit() != 0 && half[k] <= 0.0 {
+                return Err(c.inconsistent(
+                    &format!("task_space.{}", POSE_KEYS[k]),
+                    fmt_f64(half[k]),
+                    format!("active_axes containing {a:?}"),
+                    "a servoed axis needs a task-space half-width > 0",
+                ));
+            }
+        }
+
+        let tm = &self.timeouts;
+        c.positive(
+            "timeouts.stale_correction_ms",
+            tm.stale_correction_ms,
+            1000.0,
+            " ms",
+        )?;
+        let covered_ms = HISTORY_CAPACITY as f64 * 1000.0 / self.rate_hz as f64;
+        if tm.stale_correction_ms > covered_ms {
+            return Err(c.inconsistent(
+                "timeouts.stale_correction_ms",
+                fmt_f64(tm.stale_correction_ms),
+                format!("rate_hz = {}", self.rate_hz),
+                &format!(
+                    "the pose history holds {HISTORY_CAPACITY} cycles = {covered_ms} ms at this rate; \
+                     lower the timeout or the rate"
+                ),
+            ));
+        }
+        if !(1..=1000).contains(&tm.max_consecutive_overruns) {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "timeouts.max_consecutive_overruns".to_owned(),
+                value: tm.max_consecutive_overruns.to_string(),
+                expected: "1..=1000".to_owned(),
+            });
+        }
+        c.positive("timeouts.enable_ms", tm.enable_ms, 60_000.0, " ms")?;
+        if !(2..=100_000).contains(&tm.ft_stale_cycles) {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "timeouts.ft_stale_cycles".to_owned(),
+                value: tm.ft_stale_cycles.to_string(),
+                expected: "2..=100000".to_owned(),
+            });
+        }
+
+        let s = &self.singularity;
+        c.range(
+            "singularity.decelerate_condition",
+            s.decelerate_condition,
+            1.0,
+            1.0e6,
+            "",
+        )?;
+        c.range(
+            "singularity.halt_condition",
+            s.halt_condition,
+            1.0,
+            1.0e6,
+            "",
+        )?;
+        if s.decelerate_condition >= s.halt_condition {
+            return Err(c.inconsistent(
+                "singularity.decelerate_condition",
+                fmt_f64(s.decelerate_condition),
+                format!("singularity.halt_condition = {}", s.halt_condition),
+                "the decelerate threshold must be below the halt threshold",
+            ));
+        }
+        c.positive(
+            "singularity.characteristic_length_m",
+            s.characteristic_length_m,
+            10.0,
+            " m",
+        )?;
+        c.range("dls.damping_max", self.dls.damping_max, 0.0, 1.0, "")?;
+        c.positive("dls.sigma_threshold", self.dls.sigma_threshold, 1.0, "")?;
+
+        let cam = &self.camera;
+        c.positive("camera.fx_px", cam.fx_px, 1.0e5, " px")?;
+        c.positive("camera.fy_px", cam.fy_px, 1.0e5, " px")?;
+        if cam.width_px == 0 || cam.width_px > 16384 {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "camera.width_px".to_owned(),
+                value: cam.width_px.to_string(),
+                expected: "1..=16384 px".to_owned(),
+            });
+        }
+        if cam.height_px == 0 || cam.height_px > 16384 {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "camera.height_px".to_owned(),
+                value: cam.height_px.to_string(),
+                expected: "1..=16384 px".to_owned(),
+            });
+        }
+        c.range("camera.cx_px", cam.cx_px, 0.0, cam.width_px as f64, " px")?;
+        c.range("camera.cy_px", cam.cy_px, 0.0, cam.height_px as f64, " px")?;
+        self.validate_pose(&c, "camera.pose_in_cell", &cam.pose_in_cell)?;
+
+        if self.rt.sched_fifo_priority > 99 {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "rt.sched_fifo_priority".to_owned(),
+                value: self.rt.sched_fifo_priority.to_string(),
+                expected: "0 (off) or 1..=99".to_owned(),
+            });
+        }
+        if let Some(cpu) = self.rt.cpu
+            && cpu >= libc::CPU_SETSIZE as u32
+        {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "rt.cpu".to_owned(),
+                value: cpu.to_string(),
+                expected: format!("0..{}", libc::CPU_SETSIZE),
+            });
+        }
+
+        let h = &self.hal;
+        let (name, present) = match h.backend {
+            BackendName::Sim => ("sim", h.sim.is_some()),
+            BackendName::Ethercat => ("ethercat", h.ethercat.is_some()),
+            BackendName::Canopen => ("canopen", h.canopen.is_some()),
+        };
+        if !present {
+            return Err(c.inconsistent(
+                "hal.backend",
+                format!("{name:?}"),
+                format!("a missing [hal.{name}] table"),
+                &format!("backend {name:?} needs its [hal.{name}] settings"),
+            ));
+        }
+        if let Some(sim) = &h.sim
+            && let Some(q0) = &sim.initial_q_deg
+        {
+            for (a, q) in q0.iter().enumerate() {
+                for (j, v) in q.iter().enumerate() {
+                    let [lo, hi] = self.joint_limits_deg(a)[j];
+                    c.range(
+                        &format!("hal.sim.initial_q_deg[{a}][{j}]"),
+                        *v,
+                        lo,
+                        hi,
+                        " deg (the joint's limits)",
+                    )?;
+                }
+            }
+        }
+        if let Some(e) = &h.ethercat
+            && e.interface.is_empty()
+        {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "hal.ethercat.interface".to_owned(),
+                value: "\"\"".to_owned(),
+                expected: "a network interface name".to_owned(),
+            });
+        }
+        if let Some(e) = &h.canopen
+            && e.interface.is_empty()
+        {
+            return Err(ConfigError::OutOfRange {
+                file: file.to_owned(),
+                path: "hal.canopen.interface".to_owned(),
+                value: "\"\"".to_owned(),
+                expected: "a CAN interface name".to_owned(),
+            });
+        }
+        Ok(())
+    }
+
+    fn validate_pose(&self, c: &Checker<'_>, path: &str, p: &PoseMmDeg) -> Result<(), ConfigError> {
+        for k in 0..3 {
+            c.range(
+                &format!("{path}.pos_mm[{k}]"),
+                p.pos_mm[k],
+                -1.0e4,
+                1.0e4,
+                " mm",
+            )?;
+            c.range(
+                &format!("{path}.rot_deg[{k}]"),
+                p.rot_deg[k],
+                -360.0,
+                360.0,
+                " deg",
+            )?;
+        }
+        Ok(())
+    }
+
+    fn validate_arm(&self, c: &Checker<'_>, i: usize, arm: &ArmConfig) -> Result<(), ConfigError> {
+        let p = format!("arms[{i}]");
+        if arm.name.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                file: c.file.to_owned(),
+                path: format!("{p}.name"),
+                value: "\"\"".to_owned(),
+                expected: "a non-empty name".to_owned(),
+            });
+        }
+        if !BUILTIN_MODELS.contains(&arm.model.as_str()) {
+            return Err(ConfigError::OutOfRange {
+                file: c.file.to_owned(),
+                path: format!("{p}.model"),
+                value: format!("{:?}", arm.model),
+                expected: format!("one of {BUILTIN_MODELS:?}"),
+            });
+        }
+        if let Some(lims) = &arm.joint_limits_deg {
+            for (j, [lo, hi]) in lims.iter().enumerate() {
+                c.finite(&format!("{p}.joint_limits_deg[{j}][0]"), *lo)?;
+                c.finite(&format!("{p}.joint_limits_deg[{j}][1]"), *hi)?;
+                if lo >= hi {
+                    return Err(c.inconsistent(
+                        &format!("{p}.joint_limits_deg[{j}][0]"),
+                        fmt_f64(*lo),
+                        format!("{p}.joint_limits_deg[{j}][1] = {hi}"),
+                        "the lower limit must be below the upper limit",
+                    ));
+                }
+                let margin = self.limits.joint_margin_deg;
+                if hi - lo <= 2.0 * margin {
+                    return Err(c.inconsistent(
+                        &format!("{p}.joint_limits_deg[{j}]"),
+                        format!("[{lo}, {hi}]"),
+                        format!("limits.joint_margin_deg = {margin}"),
+                        "the range must be wider than twice the margin",
+                    ));
+                }
+            }
+        }
+        self.validate_pose(c, &format!("{p}.base_in_cell"), &arm.base_in_cell)?;
+        if let Some(r) = &arm.reference_pose {
+            self.validate_pose(c, &format!("{p}.reference_pose"), r)?;
+        }
+        Ok(())
+    }
+
+    /// The active-axes bit mask ([`ipc_types::axis`]).
+    pub fn axes_mask(&self) -> u8 {
+        self.active_axes.iter().fold(0, |m, a| m | a.bit())
+    }
+
+    /// The joint limits of arm `a` in deg (configured, else the model's).
+    pub fn joint_limits_deg(&self, a: usize) -> [[f64; 2]; NUM_JOINTS] {
+        if let Some(l) = self.arms[a].joint_limits_deg {
+            return l;
+        }
+        let lim = *ArmModel::vs068().limits();
+        let mut out = [[0.0; 2]; NUM_JOINTS];
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = [
+                lim.pos_min_rad[j].to_degrees(),
+                lim.pos_max_rad[j].to_degrees(),
+            ];
+        }
+        out
+    }
+
+    /// The joint position limits of arm `a`, `[min, max]` rad per joint.
+    pub fn joint_limits_rad(&self, a: usize) -> [[f64; 2]; NUM_JOINTS] {
+        self.joint_limits_deg(a)
+            .map(|[lo, hi]| [lo.to_radians(), hi.to_radians()])
+    }
+
+    /// The SI, fixed-size parameters of the hard loop.
+    pub fn params(&self) -> Params {
+        let l = &self.limits;
+        let t = &self.task_space;
+        let mut pbvs = [PbvsStageParams::default(); crate::laws::MAX_STAGES];
+        for (o, s) in pbvs.iter_mut().zip(self.gains.pbvs.stages.iter()) {
+            *o = PbvsStageParams {
+                gain: s.gain,
+                tolerance_m: s.tolerance_mm * 1e-3,
+                tolerance_rad: s.tolerance_deg.to_radians(),
+                offset_m: s.offset_mm.map(|v| v * 1e-3),
+            };
+        }
+        let reference = [0, 1].map(|a| {
+            self.arms[a]
+                .reference_pose
+                .map(|p| pose_from_mm_deg(&p).to_array())
+        });
+        Params {
+            rate_hz: self.rate_hz,
+            period_ns: 1_000_000_000 / self.rate_hz as u64,
+            axes_mask: self.axes_mask(),
+            lambda: self.gains.lambda,
+            hold_gain: self.gains.hold,
+            pbvs_stages: pbvs,
+            pbvs_num_stages: self.gains.pbvs.stages.len().min(crate::laws::MAX_STAGES),
+            ibvs_kp: self.gains.ibvs.kp,
+            ibvs_tolerance_px: self.gains.ibvs.tolerance_px,
+            qd_max: l.joint_velocity_rad_s,
+            qdd_max: l.joint_acceleration_rad_s2,
+            qddd_max: l.joint_jerk_rad_s3,
+            joint_margin_rad: l.joint_margin_deg.to_radians(),
+            joint_limits: [0, 1].map(|a| self.joint_limits_rad(a)),
+            force_max_n: l.force_n,
+            torque_max_nm: l.torque_nm,
+            box_half: [
+                t.x_mm * 1e-3,
+                t.y_mm * 1e-3,
+                t.z_mm * 1e-3,
+                t.rx_deg.to_radians(),
+                t.ry_deg.to_radians(),
+                t.rz_deg.to_radians(),
+            ],
+            reference,
+            stale_ns: (self.timeouts.stale_correction_ms * 1e6) as u64,
+            max_consecutive_overruns: self.timeouts.max_consecutive_overruns,
+            enable_timeout_ns: (self.timeouts.enable_ms * 1e6) as u64,
+            ft_stale_cycles: self.timeouts.ft_stale_cycles,
+            cond_decel: self.singularity.decelerate_condition,
+            cond_halt: self.singularity.halt_condition,
+            char_length_m: self.singularity.characteristic_length_m,
+            dls_damping_max: self.dls.damping_max,
+            dls_sigma_threshold: self.dls.sigma_threshold,
+            camera: CameraParams {
+                fx: self.camera.fx_px,
+                fy: self.camera.fy_px,
+                cx: self.camera.cx_px,
+                cy: self.camera.cy_px,
+                pose_in_cell: pose_from_mm_deg(&self.camera.pose_in_cell),
+            },
+            base_in_cell: [0, 1].map(|a| pose_from_mm_deg(&self.arms[a].base_in_cell)),
+        }
+    }
+}
+
+/// A [`PoseMmDeg`] in SI units.
+pub fn pose_from_mm_deg(p: &PoseMmDeg) -> ipc_types::Pose {
+    ipc_types::Pose {
+        pos_m: p.pos_mm.map(|v| v * 1e-3),
+        rot_rad: p.rot_deg.map(f64::to_radians),
+    }
+}
+
+/// One PBVS stage in SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PbvsStageParams {
+    pub gain: f64,
+    pub tolerance_m: f64,
+    pub tolerance_rad: f64,
+    pub offset_m: [f64; 3],
+}
+
+/// The pinhole camera in SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraParams {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub pose_in_cell: ipc_types::Pose,
+}
+
+/// The validated configuration in the hard loop's units (SI, fixed-size).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Params {
+    pub rate_hz: u32,
+    pub period_ns: u64,
+    pub axes_mask: u8,
+    pub lambda: f64,
+    pub hold_gain: f64,
+    pub pbvs_stages: [PbvsStageParams; crate::laws::MAX_STAGES],
+    pub pbvs_num_stages: usize,
+    pub ibvs_kp: [f64; 2],
+    pub ibvs_tolerance_px: f64,
+    pub qd_max: [f64; NUM_JOINTS],
+    pub qdd_max: [f64; NUM_JOINTS],
+    pub qddd_max: [f64; NUM_JOINTS],
+    pub joint_margin_rad: f64,
+    /// Joint position limits per arm, `[min, max]` rad.
+    pub joint_limits: [[[f64; 2]; NUM_JOINTS]; NUM_ARMS],
+    pub force_max_n: f64,
+    pub torque_max_nm: f64,
+    /// Task-space half-widths `[m, m, m, rad, rad, rad]`.
+    pub box_half: [f64; POSE_DIM],
+    /// Reference pose per arm as `[x, y, z, rx, ry, rz]`; `None`: captured at servo start.
+    pub reference: [Option<[f64; POSE_DIM]>; NUM_ARMS],
+    pub stale_ns: u64,
+    pub max_consecutive_overruns: u32,
+    pub enable_timeout_ns: u64,
+    pub ft_stale_cycles: u32,
+    pub cond_decel: f64,
+    pub cond_halt: f64,
+    pub char_length_m: f64,
+    pub dls_damping_max: f64,
+    pub dls_sigma_threshold: f64,
+    pub camera: CameraParams,
+    pub base_in_cell: [ipc_types::Pose; NUM_ARMS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim_text() -> String {
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml"))
+            .expect("config/sim.toml")
+    }
+
+    fn err_of(text: &str) -> String {
+        Config::parse(text, "test.toml")
+            .expect_err("the config must be refused")
+            .to_string()
+    }
+
+    #[test]
+    fn shipped_config_is_valid() {
+        let c = Config::parse(&sim_text(), "config/sim.toml").expect("valid");
+        assert_eq!(c.rate_hz, 1000);
+        assert_eq!(c.axes_mask(), axis::PAPER);
+        let p = c.params();
+        assert_eq!(p.period_ns, 1_000_000);
+        assert_eq!(p.stale_ns, 100_000_000);
+        assert_eq!(p.cond_decel, 17.0);
+        assert_eq!(p.cond_halt, 30.0);
+        assert!((p.box_half[0] - 0.005).abs() < 1e-12);
+        assert!((p.box_half[5] - 5f64.to_radians()).abs() < 1e-12);
+        assert_eq!(c.hal.backend, BackendName::Sim);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_path() {
+        let text = sim_text().replace("[limits]\n", "[limits]\nforce_max = 3.0\n");
+        let e = err_of(&text);
+        assert!(e.starts_with("test.toml: key `limits"), "{e}");
+        assert!(e.contains("unknown field `force_max`"), "{e}");
+        assert!(e.contains("force_n"), "lists the accepted keys: {e}");
+    }
+
+    #[test]
+    fn unknown_nested_key_in_an_arm_names_the_arm() {
+        let text = sim_text().replacen("name = \"A\"\n", "name = \"A\"\ncolour = \"red\"\n", 1);
+        let e = err_of(&text);
+        assert!(e.contains("key `arms[0]"), "{e}");
+        assert!(e.contains("unknown field `colour`"), "{e}");
+    }
+
+    #[test]
+    fn missing_field_is_named() {
+        let text = sim_text().replace("force_n = ", "# force_n = ");
+        let e = err_of(&text);
+        assert!(e.starts_with("test.toml: key `limits"), "{e}");
+        assert!(e.contains("missing field `force_n`"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let text = sim_text().replace("rate_hz = 1000", "rate_hz = \"fast\"");
+        let e = err_of(&text);
+        assert!(e.contains("key `rate_hz`"), "{e}");
+        assert!(e.contains("invalid type"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_names_value_and_range() {
+        let text = sim_text().replace("rate_hz = 1000", "rate_hz = 5000");
+        let e = err_of(&text);
+        assert_eq!(
+            e,
+            "test.toml: key `rate_hz` = 5000: out of range, expected 125..=4000 Hz"
+        );
+        let text = sim_text().replace("force_n = 60.0", "force_n = -1.0");
+        let e = err_of(&text);
+        assert_eq!(
+            e,
+            "test.toml: key `limits.force_n` = -1: out of range, expected a value > 0 and <= 2000 N"
+        );
+    }
+
+    #[test]
+    fn out_of_range_in_an_array_names_the_index() {
+        let text = sim_text().replace(
+            "joint_velocity_rad_s = [1.0, 1.0, 1.0, 1.5, 1.5, 2.0]",
+            "joint_velocity_rad_s = [1.0, 1.0, 1.0, 1.5, 99.0, 2.0]",
+        );
+        let e = err_of(&text);
+        assert!(
+            e.contains("key `limits.joint_velocity_rad_s[4]` = 99"),
+            "{e}"
+        );
+        assert!(e.contains("<= 10 rad/s"), "{e}");
+    }
+
+    #[test]
+    fn inconsistent_singularity_thresholds() {
+        let text = sim_text()
+            .replace("decelerate_condition = 17.0", "decelerate_condition = 30.0")
+            .replace("halt_condition = 30.0", "halt_condition = 17.0");
+        let e = err_of(&text);
+        assert_eq!(
+            e,
+            "test.toml: key `singularity.decelerate_condition` = 30 is inconsistent with \
+             singularity.halt_condition = 17: the decelerate threshold must be below the halt threshold"
+        );
+    }
+
+    #[test]
+    fn inconsistent_stale_timeout_and_rate() {
+        let text = sim_text()
+            .replace("stale_correction_ms = 100.0", "stale_correction_ms = 900.0")
+            .replace("rate_hz = 1000", "rate_hz = 4000");
+        let e = err_of(&text);
+        assert!(
+            e.contains(
+                "key `timeouts.stale_correction_ms` = 900 is inconsistent with rate_hz = 4000"
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn backend_without_its_section() {
+        let text = sim_text().replace("backend = \"sim\"", "backend = \"ethercat\"");
+        let e = err_of(&text);
+        assert!(e.contains("key `hal.backend` = \"ethercat\""), "{e}");
+        assert!(e.contains("needs its [hal.ethercat] settings"), "{e}");
+    }
+
+    #[test]
+    fn unknown_model_lists_the_builtins() {
+        let text = sim_text().replacen("model = \"vs068\"", "model = \"ur5\"", 1);
+        let e = err_of(&text);
+        assert!(
+            e.contains("key `arms[0].model` = \"ur5\": out of range, expected one of [\"vs068\"]"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn wrong_arm_count() {
+        let text = sim_text();
+        let cut = text.rfind("[[arms]]").expect("two arms");
+        let end = text[cut..]
+            .find("[gains]")
+            .map(|e| cut + e)
+            .expect("gains after arms");
+        let one_arm = format!("{}{}", &text[..cut], &text[end..]);
+        let e = err_of(&one_arm);
+        assert_eq!(
+            e,
+            "test.toml: key `arms` = 1 [[arms]] tables: out of range, expected exactly 2 (arm A, then arm B)"
+        );
+    }
+
+    #[test]
+    fn syntax_error_names_the_line() {
+        let e = err_of("rate_hz = = 3\n");
+        assert!(
+            e.starts_with("test.toml: key `.`: TOML parse error at line 1"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn servoed_axis_needs_a_box() {
+        let text = sim_text().replace("rz_deg = 5.0", "rz_deg = 0.0");
+        let e = err_of(&text);
+        assert!(
+            e.contains(
+                "key `task_space.rz_deg` = 0 is inconsistent with active_axes containing Rz"
+            ),
+            "{e}"
+        );
+    }
+}
