@@ -24,6 +24,9 @@
 //! - `socketcan`: CANopen master backend over Linux SocketCAN.
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
+pub mod cia402;
+pub mod kinematics;
+
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{DriveState, NUM_JOINTS, Wrench};
 

@@ -1,0 +1,654 @@
+//! Kinematics of the VS-068-class 6-DOF arm: forward kinematics, geometric Jacobian, joint
+//! limits, and a damped-least-squares inverse kinematics for start-up.
+//!
+//! # Geometry
+//! The community URDF of the VS-068 (unofficial; DESIGN.md section 6) with its zero
+//! configuration "candle": every link vertical, flange pointing up. In the arm's base frame
+//! (z up, x forward at J1 = 0):
+//!
+//! | joint | axis (own frame) | origin in the previous link frame, m |
+//! |-------|------------------|--------------------------------------|
+//! | J1    | z                | (0, 0, 0)                            |
+//! | J2    | y                | (0.030, 0, 0.395)  shoulder offset, base to J2 |
+//! | J3    | y                | (0, 0, 0.340)  upper arm             |
+//! | J4    | z                | (-0.020, 0, 0)  elbow offset         |
+//! | J5    | y                | (0, 0, 0.340)  forearm to wrist      |
+//! | J6    | z                | (0, 0, 0)                            |
+//! | flange| -                | (0, 0, 0.085)  wrist to flange       |
+//!
+//! Positive J2/J3/J5 tilt the links forward (about +y), so a flange pointing down at the table
+//! in front of the arm has J2, J3, J5 > 0. The wrist is spherical (J4, J5, J6 axes meet).
+//!
+//! # Frames and conventions
+//! [`ArmModel::fk`] returns the flange frame in the *mounting parent* frame: the arm's base
+//! frame for [`ArmModel::vs068`], another frame (the cell) for [`ArmModel::with_mounting`].
+//! Poses ([`ipc_types::Pose`]) use fixed-axis angles `R = Rz(rz) * Ry(ry) * Rx(rx)`. The
+//! reference orientation of this project, (180, 0, -180) deg, sits on the ±pi wrap of `rx` and
+//! `rz`: take pose differences with [`pose_delta`], never by plain subtraction.
+//!
+//! # Real-time use
+//! [`ArmModel::fk`], [`ArmModel::pose`], [`ArmModel::jacobian`] and [`ArmModel::limits`] use
+//! fixed-size nalgebra types only: no allocation, no locks, no panics. [`ArmModel::ik`] loops a
+//! bounded number of times and allocates nothing, but is meant for start-up.
+//!
+//! # Example
+//! ```
+//! use hal::kinematics::ArmModel;
+//! let arm = ArmModel::vs068();
+//! let q = [0.0, 0.5, 1.6, 0.0, 1.04, 0.0];
+//! let flange = arm.fk(&q);
+//! let j = arm.jacobian(&q);
+//! assert!(flange.translation.vector.norm() < 1.2);
+//! assert!(j.determinant().abs() > 1e-6);
+//! ```
+
+use core::f64::consts::PI;
+
+use ipc_types::{NUM_JOINTS, POSE_DIM, Pose};
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// Joint vector of one arm, rad.
+pub type Joints = [f64; NUM_JOINTS];
+
+/// Base to J2 height, m.
+pub const BASE_TO_J2_M: f64 = 0.395;
+/// Shoulder offset (J1 axis to J2 axis, horizontal), m.
+pub const SHOULDER_OFFSET_M: f64 = 0.030;
+/// Upper arm (J2 to J3), m.
+pub const UPPER_ARM_M: f64 = 0.340;
+/// Elbow offset (J3 axis to the forearm axis), m.
+pub const ELBOW_OFFSET_M: f64 = 0.020;
+/// Forearm (J3 to the wrist centre along the forearm axis), m.
+pub const FOREARM_M: f64 = 0.340;
+/// Wrist centre to flange, m.
+pub const WRIST_TO_FLANGE_M: f64 = 0.085;
+
+/// Which axis of its own frame a joint turns about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Axis {
+    Y,
+    Z,
+}
+
+/// Axis and origin (in the previous link's frame) of each joint.
+const JOINTS: [(Axis, [f64; 3]); NUM_JOINTS] = [
+    (Axis::Z, [0.0, 0.0, 0.0]),
+    (Axis::Y, [SHOULDER_OFFSET_M, 0.0, BASE_TO_J2_M]),
+    (Axis::Y, [0.0, 0.0, UPPER_ARM_M]),
+    (Axis::Z, [-ELBOW_OFFSET_M, 0.0, 0.0]),
+    (Axis::Y, [0.0, 0.0, FOREARM_M]),
+    (Axis::Z, [0.0, 0.0, 0.0]),
+];
+
+const fn deg(d: f64) -> f64 {
+    d * PI / 180.0
+}
+
+/// Per-joint position, velocity and acceleration limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    pub pos_min_rad: Joints,
+    pub pos_max_rad: Joints,
+    /// Symmetric velocity limit, rad/s.
+    pub vel_max_rad_s: Joints,
+    /// Symmetric acceleration limit, rad/s^2.
+    pub acc_max_rad_s2: Joints,
+}
+
+impl JointLimits {
+    /// The VS-068 limits. Positions from DESIGN.md section 6 (community URDF); velocity and
+    /// acceleration limits are conservative assumptions of this project (about 60 % of
+    /// catalogue speeds of the class), not vendor data.
+    pub const VS068: Self = Self {
+        pos_min_rad: [
+            deg(-170.0),
+            deg(-100.0),
+            deg(-120.0),
+            deg(-270.0),
+            deg(-120.0),
+            deg(-360.0),
+        ],
+        pos_max_rad: [
+            deg(170.0),
+            deg(135.0),
+            deg(152.0),
+            deg(270.0),
+            deg(120.0),
+            deg(360.0),
+        ],
+        vel_max_rad_s: [3.0, 3.0, 3.5, 4.5, 4.5, 7.0],
+        acc_max_rad_s2: [15.0, 15.0, 20.0, 25.0, 25.0, 35.0],
+    };
+
+    /// True when every joint of `q_rad` lies within the position limits (inclusive).
+    pub fn contains(&self, q_rad: &Joints) -> bool {
+        (0..NUM_JOINTS).all(|i| q_rad[i] >= self.pos_min_rad[i] && q_rad[i] <= self.pos_max_rad[i])
+    }
+
+    /// `q_rad` clamped into the position limits.
+    pub fn clamp(&self, q_rad: &Joints) -> Joints {
+        let mut out = *q_rad;
+        for (i, v) in out.iter_mut().enumerate() {
+            *v = v.clamp(self.pos_min_rad[i], self.pos_max_rad[i]);
+        }
+        out
+    }
+}
+
+/// Options of [`ArmModel::ik`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkOptions {
+    /// Iteration bound.
+    pub max_iters: u32,
+    /// Converged when the position error is below this, m.
+    pub tol_pos_m: f64,
+    /// Converged when the rotation error (angle) is below this, rad.
+    pub tol_rot_rad: f64,
+    /// Damping of the least-squares step (in the units of the error vector).
+    pub damping: f64,
+    /// Largest joint step per iteration (infinity norm), rad.
+    pub max_step_rad: f64,
+}
+
+impl Default for IkOptions {
+    fn default() -> Self {
+        Self {
+            max_iters: 500,
+            tol_pos_m: 1e-9,
+            tol_rot_rad: 1e-9,
+            damping: 1e-3,
+            max_step_rad: 0.2,
+        }
+    }
+}
+
+/// Why [`ArmModel::ik`] found no solution.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum IkError {
+    /// The iteration bound was reached; the target may be out of reach or outside the joint
+    /// limits, or the seed too far away. Try another seed or check the target.
+    #[error(
+        "IK did not converge in {iterations} iterations: position error {pos_err_m} m, rotation error {rot_err_rad} rad"
+    )]
+    NotConverged {
+        iterations: u32,
+        pos_err_m: f64,
+        rot_err_rad: f64,
+    },
+    /// The target or the seed was not finite.
+    #[error("IK input not finite")]
+    NonFinite,
+}
+
+impl crate::Error for IkError {
+    fn kind(&self) -> crate::ErrorKind {
+        crate::ErrorKind::InvalidInput
+    }
+}
+
+/// A VS-068-class arm: geometry (const), limits and where its base is mounted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmModel {
+    mounting: Isometry3<f64>,
+    limits: JointLimits,
+}
+
+impl Default for ArmModel {
+    fn default() -> Self {
+        Self::vs068()
+    }
+}
+
+impl ArmModel {
+    /// The arm with identity mounting: [`Self::fk`] is the flange in the arm's base frame.
+    pub fn vs068() -> Self {
+        Self {
+            mounting: Isometry3::identity(),
+            limits: JointLimits::VS068,
+        }
+    }
+
+    /// The arm with its base at `base_in_parent`: [`Self::fk`] and [`Self::jacobian`] are
+    /// then expressed in that parent frame (for example the cell frame).
+    pub fn with_mounting(base_in_parent: Isometry3<f64>) -> Self {
+        Self {
+            mounting: base_in_parent,
+            limits: JointLimits::VS068,
+        }
+    }
+
+    /// The base's pose in the parent frame.
+    pub fn mounting(&self) -> &Isometry3<f64> {
+        &self.mounting
+    }
+
+    /// Joint limits.
+    pub fn limits(&self) -> &JointLimits {
+        &self.limits
+    }
+
+    /// Flange frame in the parent frame at joint positions `q_rad`.
+    pub fn fk(&self, q_rad: &Joints) -> Isometry3<f64> {
+        let mut t = self.mounting;
+        for (i, (axis, origin)) in JOINTS.iter().enumerate() {
+            t *= Translation3::new(origin[0], origin[1], origin[2]);
+            t *= joint_rotation(*axis, q_rad[i]);
+        }
+        t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M)
+    }
+
+    /// Flange pose in the parent frame, fixed-axis angles in (-pi, pi].
+    pub fn pose(&self, q_rad: &Joints) -> Pose {
+        isometry_to_pose(&self.fk(q_rad))
+    }
+
+    /// Geometric Jacobian at `q_rad`: rows 0..3 the linear velocity of the flange origin,
+    /// rows 3..6 the angular velocity of the flange, both in the parent frame, per rad/s of
+    /// each joint.
+    pub fn jacobian(&self, q_rad: &Joints) -> Matrix6<f64> {
+        let mut axes = [Vector3::zeros(); NUM_JOINTS];
+        let mut origins = [Vector3::zeros(); NUM_JOINTS];
+        let mut t = self.mounting;
+        for (i, (axis, origin)) in JOINTS.iter().enumerate() {
+            t *= Translation3::new(origin[0], origin[1], origin[2]);
+            axes[i] = t.rotation * local_axis(*axis);
+            origins[i] = t.translation.vector;
+            t *= joint_rotation(*axis, q_rad[i]);
+        }
+        let p_e = (t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M))
+            .translation
+            .vector;
+        let mut j = Matrix6::zeros();
+        for i in 0..NUM_JOINTS {
+            let v = axes[i].cross(&(p_e - origins[i]));
+            let col = Vector6::new(v.x, v.y, v.z, axes[i].x, axes[i].y, axes[i].z);
+            j.set_column(i, &col);
+        }
+        j
+    }
+
+    /// Joint positions that put the flange at `target` (parent frame), by damped least
+    /// squares from `seed_rad`, clamped to the position limits every iteration.
+    ///
+    /// Bounded by `opts.max_iters`; allocates nothing. Meant for start-up, not the hard loop.
+    ///
+    /// # Errors
+    /// [`IkError::NonFinite`] for a non-finite target or seed; [`IkError::NotConverged`] when
+    /// the tolerances are not met within the iteration bound.
+    pub fn ik(
+        &self,
+        target: &Isometry3<f64>,
+        seed_rad: &Joints,
+        opts: &IkOptions,
+    ) -> Result<Joints, IkError> {
+        let finite = target.translation.vector.iter().all(|v| v.is_finite())
+            && target.rotation.coords.iter().all(|v| v.is_finite())
+            && seed_rad.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(IkError::NonFinite);
+        }
+        let mut q = self.limits.clamp(seed_rad);
+        let damping2 = opts.damping * opts.damping;
+        let mut pos_err_m = f64::INFINITY;
+        let mut rot_err_rad = f64::INFINITY;
+        for _ in 0..opts.max_iters {
+            let e = ik_error(target, &self.fk(&q));
+            pos_err_m = e.fixed_rows::<3>(0).norm();
+            rot_err_rad = e.fixed_rows::<3>(3).norm();
+            if pos_err_m < opts.tol_pos_m && rot_err_rad < opts.tol_rot_rad {
+                return Ok(q);
+            }
+            let j = self.jacobian(&q);
+            let a = j * j.transpose() + Matrix6::identity() * damping2;
+            // A is symmetric positive definite for any damping > 0, so Cholesky only fails on
+            // non-finite numbers; stop then instead of looping on garbage.
+            let Some(chol) = a.cholesky() else { break };
+            let mut dq = j.transpose() * chol.solve(&e);
+            let step = dq.amax();
+            if step > opts.max_step_rad {
+                dq *= opts.max_step_rad / step;
+            }
+            for (i, qi) in q.iter_mut().enumerate() {
+                *qi += dq[i];
+            }
+            q = self.limits.clamp(&q);
+        }
+        Err(IkError::NotConverged {
+            iterations: opts.max_iters,
+            pos_err_m,
+            rot_err_rad,
+        })
+    }
+
+    /// [`Self::ik`] for a [`Pose`] target.
+    ///
+    /// # Errors
+    /// As [`Self::ik`].
+    pub fn ik_pose(
+        &self,
+        target: &Pose,
+        seed_rad: &Joints,
+        opts: &IkOptions,
+    ) -> Result<Joints, IkError> {
+        self.ik(&pose_to_isometry(target), seed_rad, opts)
+    }
+}
+
+/// Error twist from `current` to `target`: position difference, then the rotation vector of
+/// `R_target * R_current^T`, both in the parent frame.
+fn ik_error(target: &Isometry3<f64>, current: &Isometry3<f64>) -> Vector6<f64> {
+    let dp = target.translation.vector - current.translation.vector;
+    let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
+    Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
+}
+
+fn local_axis(axis: Axis) -> Vector3<f64> {
+    match axis {
+        Axis::Y => Vector3::y(),
+        Axis::Z => Vector3::z(),
+    }
+}
+
+fn joint_rotation(axis: Axis, angle_rad: f64) -> UnitQuaternion<f64> {
+    match axis {
+        Axis::Y => UnitQuaternion::from_euler_angles(0.0, angle_rad, 0.0),
+        Axis::Z => UnitQuaternion::from_euler_angles(0.0, 0.0, angle_rad),
+    }
+}
+
+/// The pose of an isometry: position and fixed-axis angles `R = Rz * Ry * Rx`.
+pub fn isometry_to_pose(iso: &Isometry3<f64>) -> Pose {
+    let (rx, ry, rz) = iso.rotation.euler_angles();
+    let p = iso.translation.vector;
+    Pose {
+        pos_m: [p.x, p.y, p.z],
+        rot_rad: [rx, ry, rz],
+    }
+}
+
+/// The isometry of a pose (fixed-axis angles `R = Rz * Ry * Rx`).
+pub fn pose_to_isometry(pose: &Pose) -> Isometry3<f64> {
+    let [x, y, z] = pose.pos_m;
+    let [rx, ry, rz] = pose.rot_rad;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(rx, ry, rz),
+    )
+}
+
+/// `angle_rad` wrapped into (-pi, pi].
+pub fn wrap_angle(angle_rad: f64) -> f64 {
+    let mut a = angle_rad % (2.0 * PI);
+    if a > PI {
+        a -= 2.0 * PI;
+    } else if a <= -PI {
+        a += 2.0 * PI;
+    }
+    a
+}
+
+/// Component-wise `to - from` as `[dx, dy, dz, drx, dry, drz]` with each angle difference
+/// wrapped into (-pi, pi], so that poses on either side of the ±pi wrap compare correctly.
+///
+/// This is the difference of the pose *coordinates* the paper servoes (its `r* - r`), not a
+/// rotation vector; near the reference orientation (rx = ±pi, ry = 0) small `drz` is a small
+/// rotation about the base z axis.
+pub fn pose_delta(from: &Pose, to: &Pose) -> [f64; POSE_DIM] {
+    let a = from.to_array();
+    let b = to.to_array();
+    let mut d = [0.0; POSE_DIM];
+    for i in 0..POSE_DIM {
+        d[i] = b[i] - a[i];
+        if i >= 3 {
+            d[i] = wrap_angle(d[i]);
+        }
+    }
+    d
+}
+
+/// Reference flange poses of the cell, each in its own arm's base frame.
+///
+/// The paper gives A (-320.20, 379.77, -899.64) mm and B (276.70, 364.06, -888.09) mm, both
+/// at (180, 0, -180) deg. Its z values are about 1.2 m below the shoulder (J2 at +0.395 m),
+/// and this arm reaches at most 0.68 m from J2 to the wrist centre: the paper's base frame is
+/// evidently not the arm's mounting flange, and the z values are not reachable with this
+/// geometry. This project keeps the paper's x, y and orientation (flange pointing straight
+/// down) and sets z to [`REF_Z_M`], chosen for a well-conditioned configuration (elbow bent
+/// well away from straight, wrist pitch away from zero). The simulated cell mounts each base
+/// so that these poses land on the pads' reference positions.
+pub mod reference {
+    use super::*;
+
+    /// z of both reference flange poses in their base frames, m (see the module docs).
+    pub const REF_Z_M: f64 = 0.30;
+
+    /// The paper's reference orientation, (180, 0, -180) deg.
+    pub const REF_ROT_RAD: [f64; 3] = [PI, 0.0, -PI];
+
+    /// Arm A's reference flange pose in its base frame.
+    pub const POSE_A: Pose = Pose {
+        pos_m: [-0.32020, 0.37977, REF_Z_M],
+        rot_rad: REF_ROT_RAD,
+    };
+
+    /// Arm B's reference flange pose in its base frame.
+    pub const POSE_B: Pose = Pose {
+        pos_m: [0.27670, 0.36406, REF_Z_M],
+        rot_rad: REF_ROT_RAD,
+    };
+
+    /// Both reference poses, indexed by arm.
+    pub const POSES: [Pose; 2] = [POSE_A, POSE_B];
+
+    /// Arm A's joints at [`POSE_A`] (elbow up, flange down), rad, to about 0.1 deg:
+    /// (130.1, 44.5, 96.7, 0, 38.8, 130.1) deg. Solve with [`ArmModel::ik`] for exact values.
+    pub const Q_A_APPROX_RAD: Joints = [
+        deg(130.13),
+        deg(44.5),
+        deg(96.7),
+        0.0,
+        deg(38.8),
+        deg(130.13),
+    ];
+    /// Arm B's joints at [`POSE_B`], approximately: (52.8, 40.2, 105.6, 0, 34.3, 52.8) deg.
+    pub const Q_B_APPROX_RAD: Joints = [
+        deg(52.77),
+        deg(40.2),
+        deg(105.6),
+        0.0,
+        deg(34.3),
+        deg(52.77),
+    ];
+
+    /// A seed for [`ArmModel::ik`] near the elbow-up, flange-down solution in front of
+    /// the arm, for both reference poses (J1 is refined by the iterations).
+    pub fn ik_seed(pose: &Pose) -> Joints {
+        let j1 = pose.pos_m[1].atan2(pose.pos_m[0]);
+        [j1, 0.3, 1.7, 0.0, 1.1, 0.0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    /// Deterministic pseudo-random joints within limits (no rand dependency in hal).
+    fn lcg_joints(state: &mut u64, lim: &JointLimits) -> Joints {
+        let mut q = [0.0; NUM_JOINTS];
+        for (i, qi) in q.iter_mut().enumerate() {
+            *state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (*state >> 11) as f64 / (1u64 << 53) as f64;
+            *qi = lim.pos_min_rad[i] + u * (lim.pos_max_rad[i] - lim.pos_min_rad[i]);
+        }
+        q
+    }
+
+    #[test]
+    fn candle_zero_geometry() {
+        let arm = ArmModel::vs068();
+        let t = arm.fk(&[0.0; 6]);
+        let p = t.translation.vector;
+        let z = BASE_TO_J2_M + UPPER_ARM_M + FOREARM_M + WRIST_TO_FLANGE_M;
+        assert!((p - Vector3::new(SHOULDER_OFFSET_M - ELBOW_OFFSET_M, 0.0, z)).norm() < 1e-12);
+        assert!(t.rotation.angle() < 1e-12);
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let mounting = Isometry3::from_parts(
+            Translation3::new(0.3, -0.2, 0.1),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 2.0),
+        );
+        for arm in [ArmModel::vs068(), ArmModel::with_mounting(mounting)] {
+            let mut s = 42u64;
+            for _ in 0..200 {
+                let q = lcg_joints(&mut s, arm.limits());
+                let j = arm.jacobian(&q);
+                let h = 1e-6;
+                for i in 0..NUM_JOINTS {
+                    let mut qp = q;
+                    let mut qm = q;
+                    qp[i] += h;
+                    qm[i] -= h;
+                    let tp = arm.fk(&qp);
+                    let tm = arm.fk(&qm);
+                    let dv = (tp.translation.vector - tm.translation.vector) / (2.0 * h);
+                    let dw = (tp.rotation * tm.rotation.inverse()).scaled_axis() / (2.0 * h);
+                    for r in 0..3 {
+                        assert!((j[(r, i)] - dv[r]).abs() < 1e-6, "lin {r},{i} at {q:?}");
+                        assert!((j[(r + 3, i)] - dw[r]).abs() < 1e-6, "ang {r},{i} at {q:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pose_round_trips_through_isometry() {
+        let arm = ArmModel::vs068();
+        let mut s = 7u64;
+        for _ in 0..100 {
+            let q = lcg_joints(&mut s, arm.limits());
+            let t = arm.fk(&q);
+            let back = pose_to_isometry(&arm.pose(&q));
+            assert!((t.translation.vector - back.translation.vector).norm() < 1e-12);
+            assert!((t.rotation * back.rotation.inverse()).angle() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn pose_convention_is_rz_ry_rx() {
+        let pose = Pose {
+            pos_m: [0.0; 3],
+            rot_rad: [0.3, -0.2, 1.1],
+        };
+        let r = pose_to_isometry(&pose).rotation.to_rotation_matrix();
+        let expect = Rotation3::from_axis_angle(&Vector3::z_axis(), 1.1)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), -0.2)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.3);
+        assert!((r.matrix() - expect.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn ik_round_trip_from_nearby_seeds() {
+        let arm = ArmModel::vs068();
+        let opts = IkOptions::default();
+        let mut s = 99u64;
+        let mut solved = 0;
+        for _ in 0..100 {
+            let q = lcg_joints(&mut s, arm.limits());
+            let target = arm.fk(&q);
+            let mut seed = q;
+            for (i, v) in seed.iter_mut().enumerate() {
+                *v += 0.15 * if i % 2 == 0 { 1.0 } else { -1.0 };
+            }
+            if let Ok(sol) = arm.ik(&target, &seed, &opts) {
+                let got = arm.fk(&sol);
+                assert!((got.translation.vector - target.translation.vector).norm() < 1e-8);
+                assert!((got.rotation * target.rotation.inverse()).angle() < 1e-8);
+                assert!(arm.limits().contains(&sol));
+                solved += 1;
+            }
+        }
+        // Random configurations include near-singular ones and limit-clamped seeds.
+        assert!(solved >= 90, "solved {solved} of 100");
+    }
+
+    #[test]
+    fn reference_poses_are_reachable_and_well_conditioned() {
+        let arm = ArmModel::vs068();
+        let approx = [reference::Q_A_APPROX_RAD, reference::Q_B_APPROX_RAD];
+        for (pose, approx) in reference::POSES.into_iter().zip(approx) {
+            let q = arm
+                .ik_pose(&pose, &reference::ik_seed(&pose), &IkOptions::default())
+                .expect("reference pose reachable");
+            let d = pose_delta(&pose, &arm.pose(&q));
+            assert!(d.iter().all(|v| v.abs() < 1e-8), "{d:?}");
+            // Flange z axis points straight down.
+            let z = arm.fk(&q).rotation * Vector3::z();
+            assert!((z + Vector3::z()).norm() < 1e-8);
+            // Elbow bent, wrist pitched: away from both singularities.
+            assert!(q[4].abs() > 0.5, "{q:?}");
+            for i in 0..NUM_JOINTS {
+                assert!((q[i] - approx[i]).abs() < 0.005, "joint {i}: {q:?}");
+            }
+            let svd = arm.jacobian(&q).svd(false, false);
+            let smin = svd.singular_values.min();
+            assert!(smin > 0.05, "sigma_min {smin} at {q:?}");
+        }
+    }
+
+    #[test]
+    fn ik_rejects_unreachable_and_non_finite() {
+        let arm = ArmModel::vs068();
+        let paper_a = Pose {
+            pos_m: [-0.32020, 0.37977, -0.89964],
+            rot_rad: reference::REF_ROT_RAD,
+        };
+        let err = arm.ik_pose(
+            &paper_a,
+            &reference::ik_seed(&paper_a),
+            &IkOptions::default(),
+        );
+        assert!(matches!(err, Err(IkError::NotConverged { .. })));
+        let mut bad = paper_a;
+        bad.pos_m[0] = f64::NAN;
+        assert_eq!(
+            arm.ik_pose(&bad, &[0.0; 6], &IkOptions::default()),
+            Err(IkError::NonFinite)
+        );
+    }
+
+    #[test]
+    fn pose_delta_wraps_angles() {
+        let a = Pose {
+            pos_m: [0.0; 3],
+            rot_rad: [PI - 0.01, 0.0, -PI + 0.02],
+        };
+        let b = Pose {
+            pos_m: [0.001, 0.0, 0.0],
+            rot_rad: [-PI + 0.01, 0.0, PI - 0.02],
+        };
+        let d = pose_delta(&a, &b);
+        assert!((d[0] - 0.001).abs() < 1e-15);
+        assert!((d[3] - 0.02).abs() < 1e-12);
+        assert!((d[5] + 0.04).abs() < 1e-12);
+        assert_eq!(wrap_angle(PI), PI);
+        assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
+        assert!((wrap_angle(7.0) - (7.0 - 2.0 * PI)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn limits_contain_and_clamp() {
+        let lim = JointLimits::VS068;
+        assert!(lim.contains(&[0.0; 6]));
+        let q = [10.0, -10.0, 0.0, 0.0, 0.0, 0.0];
+        assert!(!lim.contains(&q));
+        let c = lim.clamp(&q);
+        assert_eq!(c[0], lim.pos_max_rad[0]);
+        assert_eq!(c[1], lim.pos_min_rad[1]);
+    }
+}
