@@ -88,6 +88,9 @@ fn iceoryx_err(
 /// # Errors
 /// [`OpenError::InvalidName`] when `prefix` is not a valid file name.
 pub fn config(prefix: Option<&str>) -> Result<Config, OpenError> {
+    // iceoryx2 warns on every start that no config file exists; that is the intended setup.
+    // IOX2_LOG_LEVEL still overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
     let mut config = Config::global_config().clone();
     if let Some(prefix) = prefix {
         config.global.prefix =
@@ -292,4 +295,148 @@ where
                 &e,
             )
         })
+}
+
+/// A failure of a cyclic IPC operation. `Copy`, so a loop can count it without allocating.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CycleError {
+    /// No sample could be loaned (all in flight): `0` is the message type.
+    Loan(&'static str),
+    /// The sample could not be delivered.
+    Send(&'static str),
+    /// Receiving failed (a connection to a publisher could not be established).
+    Receive(&'static str),
+}
+
+impl fmt::Display for CycleError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Loan(t) => write!(f, "loaning a {t} sample failed"),
+            Self::Send(t) => write!(f, "sending a {t} sample failed"),
+            Self::Receive(t) => write!(f, "receiving a {t} sample failed"),
+        }
+    }
+}
+
+impl std::error::Error for CycleError {}
+
+/// The error of a port creation on `service`.
+pub fn port_error(service: &'static str, error: &dyn fmt::Debug) -> OpenError {
+    iceoryx_err(service, "port creation")(error)
+}
+
+/// Creates a publisher on `service`.
+///
+/// # Errors
+/// [`OpenError::Iceoryx`] when the service has no room for another publisher.
+pub fn publisher<T>(service: &PubSub<T>, spec: &PubSubSpec) -> Result<Publisher<T>, OpenError>
+where
+    T: fmt::Debug + ZeroCopySend + 'static,
+{
+    service
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_error(spec.name, &e))
+}
+
+/// Creates a subscriber on `service` holding up to `buffer` samples.
+///
+/// # Errors
+/// [`OpenError::Iceoryx`] when the service has no room for another subscriber or `buffer`
+/// exceeds the service's maximum.
+pub fn subscriber<T>(
+    service: &PubSub<T>,
+    spec: &PubSubSpec,
+    buffer: usize,
+) -> Result<Subscriber<T>, OpenError>
+where
+    T: fmt::Debug + ZeroCopySend + 'static,
+{
+    service
+        .subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|e| port_error(spec.name, &e))
+}
+
+/// A publisher of fixed-size messages.
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<Svc, T, ()>;
+/// A subscriber of fixed-size messages.
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<Svc, T, ()>;
+/// The server side of a request-response service.
+pub type Server<Req, Res> = iceoryx2::port::server::Server<Svc, Req, (), Res, ()>;
+
+/// Publishes `value` by writing it into a loaned shared-memory sample. Does not allocate.
+///
+/// # Errors
+/// [`CycleError::Loan`] or [`CycleError::Send`].
+pub fn publish<T>(publisher: &Publisher<T>, value: &T) -> Result<(), CycleError>
+where
+    T: Copy + fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = short_type_name::<T>();
+    let sample = publisher
+        .loan_uninit()
+        .map_err(|_| CycleError::Loan(name))?;
+    sample
+        .write_payload(*value)
+        .send()
+        .map(|_| ())
+        .map_err(|_| CycleError::Send(name))
+}
+
+/// Reads every pending sample, at most `max_drain`, and returns a copy of the newest. Never
+/// assumes one sample per wake-up: the last one read wins.
+///
+/// # Errors
+/// [`CycleError::Receive`].
+pub fn newest<T>(subscriber: &Subscriber<T>, max_drain: usize) -> Result<Option<T>, CycleError>
+where
+    T: Copy + fmt::Debug + ZeroCopySend + 'static,
+{
+    let mut newest = None;
+    for _ in 0..max_drain {
+        match subscriber.receive() {
+            Ok(Some(sample)) => newest = Some(*sample.payload()),
+            Ok(None) => break,
+            Err(_) => return Err(CycleError::Receive(short_type_name::<T>())),
+        }
+    }
+    Ok(newest)
+}
+
+/// Answers up to `max` pending requests with `handle`; returns how many were answered.
+///
+/// # Errors
+/// [`CycleError::Receive`] or [`CycleError::Send`].
+pub fn serve<Req, Res>(
+    server: &Server<Req, Res>,
+    max: usize,
+    mut handle: impl FnMut(&Req) -> Res,
+) -> Result<usize, CycleError>
+where
+    Req: fmt::Debug + ZeroCopySend + 'static,
+    Res: Copy + fmt::Debug + ZeroCopySend + 'static,
+{
+    let mut handled = 0;
+    for _ in 0..max {
+        match server.receive() {
+            Ok(Some(request)) => {
+                let reply = handle(request.payload());
+                request
+                    .send_copy(reply)
+                    .map_err(|_| CycleError::Send(short_type_name::<Res>()))?;
+                handled += 1;
+            }
+            Ok(None) => break,
+            Err(_) => return Err(CycleError::Receive(short_type_name::<Req>())),
+        }
+    }
+    Ok(handled)
+}
+
+/// The last path segment of a type's name, without allocating.
+fn short_type_name<T: ?Sized>() -> &'static str {
+    let full = core::any::type_name::<T>();
+    full.rsplit("::").next().unwrap_or(full)
 }

@@ -1,0 +1,127 @@
+//! The perception process's iceoryx2 endpoint: every port it owns, opened once at start-up.
+
+use iceoryx2::prelude::Node;
+use ipc_types::node::{
+    self, CycleError, FrameService, OpenError, PubSub, Publisher, ReqRes, Server, Subscriber, Svc,
+};
+use ipc_types::services::{
+    CAMERA_FRAME, PERCEPTION_COMMAND, POSE_CORRECTION, ROBOT_STATE, ROBOT_STATE_MAX_BUFFER,
+};
+use ipc_types::{CommandReply, FrameHeader, OperatorCommand, PoseCorrection, RobotState};
+
+/// Name of the perception process's iceoryx2 node.
+pub const NODE_NAME: &str = "vservo-perception";
+
+/// Every port of the perception process.
+#[derive(Debug)]
+pub struct PerceptionIpc {
+    frames: iceoryx2::port::subscriber::Subscriber<Svc, [u8], FrameHeader>,
+    states: Subscriber<RobotState>,
+    corrections: Publisher<PoseCorrection>,
+    commands: Server<OperatorCommand, CommandReply>,
+    _services: (
+        FrameService,
+        PubSub<RobotState>,
+        PubSub<PoseCorrection>,
+        ReqRes<OperatorCommand, CommandReply>,
+    ),
+    _node: Node<Svc>,
+}
+
+impl PerceptionIpc {
+    /// Opens every service of perception in the process group `prefix` and creates its ports.
+    ///
+    /// # Errors
+    /// [`OpenError::SchemaMismatch`] when a peer of another schema version created a service;
+    /// [`OpenError::Iceoryx`] for any other refusal.
+    pub fn open(prefix: Option<&str>) -> Result<Self, OpenError> {
+        let config = node::config(prefix)?;
+        let node = node::create_node(NODE_NAME, &config)?;
+        let frame_service = node::open_frames(&node, &CAMERA_FRAME)?;
+        let state_service = node::open_pubsub::<RobotState>(&node, &ROBOT_STATE)?;
+        let correction_service = node::open_pubsub::<PoseCorrection>(&node, &POSE_CORRECTION)?;
+        let command_service =
+            node::open_reqres::<OperatorCommand, CommandReply>(&node, &PERCEPTION_COMMAND)?;
+        let frames = frame_service
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
+        let commands = command_service
+            .server_builder()
+            .create()
+            .map_err(|e| node::port_error(PERCEPTION_COMMAND.name, &e))?;
+        Ok(Self {
+            frames,
+            // A deep buffer: every state since the last poll goes into the pose history.
+            states: node::subscriber(&state_service, &ROBOT_STATE, ROBOT_STATE_MAX_BUFFER)?,
+            corrections: node::publisher(&correction_service, &POSE_CORRECTION)?,
+            commands,
+            _services: (
+                frame_service,
+                state_service,
+                correction_service,
+                command_service,
+            ),
+            _node: node,
+        })
+    }
+
+    /// Hands every pending robot state, oldest first, to `sink`; returns how many.
+    ///
+    /// # Errors
+    /// [`CycleError::Receive`].
+    pub fn drain_states(&self, mut sink: impl FnMut(&RobotState)) -> Result<usize, CycleError> {
+        let mut n = 0;
+        for _ in 0..2 * ROBOT_STATE_MAX_BUFFER {
+            match self.states.receive() {
+                Ok(Some(sample)) => {
+                    sink(sample.payload());
+                    n += 1;
+                }
+                Ok(None) => break,
+                Err(_) => return Err(CycleError::Receive("RobotState")),
+            }
+        }
+        Ok(n)
+    }
+
+    /// Runs `process` on the newest pending camera frame, in place in shared memory, and
+    /// returns its result; `None` when no frame is pending. Older pending frames are dropped.
+    ///
+    /// # Errors
+    /// [`CycleError::Receive`].
+    pub fn with_newest_frame<R>(
+        &self,
+        process: impl FnOnce(&FrameHeader, &[u8]) -> R,
+    ) -> Result<Option<R>, CycleError> {
+        let mut newest = None;
+        for _ in 0..4 {
+            match self.frames.receive() {
+                Ok(Some(sample)) => newest = Some(sample),
+                Ok(None) => break,
+                Err(_) => return Err(CycleError::Receive("camera frame")),
+            }
+        }
+        Ok(newest.map(|sample| process(sample.user_header(), sample.payload())))
+    }
+
+    /// Publishes a correction.
+    ///
+    /// # Errors
+    /// [`CycleError::Loan`] or [`CycleError::Send`].
+    pub fn publish_correction(&self, correction: &PoseCorrection) -> Result<(), CycleError> {
+        node::publish(&self.corrections, correction)
+    }
+
+    /// Answers every pending operator command (at most 4 per call) with `handle`.
+    ///
+    /// # Errors
+    /// [`CycleError::Receive`] or [`CycleError::Send`].
+    pub fn serve_commands(
+        &self,
+        handle: impl FnMut(&OperatorCommand) -> CommandReply,
+    ) -> Result<usize, CycleError> {
+        node::serve(&self.commands, 4, handle)
+    }
+}
