@@ -24,7 +24,9 @@
 //! - `socketcan`: CANopen master backend over Linux SocketCAN.
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
+pub mod cell;
 pub mod cia402;
+pub mod conformance;
 pub mod kinematics;
 
 use ipc_types::bus::{BusInputs, BusOutputs};
