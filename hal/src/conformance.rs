@@ -155,19 +155,19 @@ pub fn drive_group<B: CellBus>(cell: &mut Cell<B>, arm: ArmId) -> Result<(), Fai
         check: "feedback",
         detail: format!("{e:?}"),
     })?;
-    for j in 0..NUM_JOINTS {
+    for (j, &qd_j) in qd.iter().enumerate() {
         let moved = after.q_rad[j] - before.q_rad[j];
         // 0.3 s at 0.1 rad/s is 0.03 rad; allow for a lag of up to 0.1 s.
-        if moved * qd[j].signum() < 0.015 || moved.abs() > 0.035 {
+        if moved * qd_j.signum() < 0.015 || moved.abs() > 0.035 {
             return fail(
                 "velocity command moves the joint",
                 format!("joint {j} moved {moved} rad for 0.03 rad commanded"),
             );
         }
-        if (after.qd_rad_s[j] - qd[j]).abs() > 0.01 {
+        if (after.qd_rad_s[j] - qd_j).abs() > 0.01 {
             return fail(
                 "velocity feedback tracks the command",
-                format!("joint {j}: {} rad/s for {}", after.qd_rad_s[j], qd[j]),
+                format!("joint {j}: {} rad/s for {qd_j}", after.qd_rad_s[j]),
             );
         }
     }
