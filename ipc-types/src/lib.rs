@@ -24,6 +24,7 @@
 //! assert_eq!(state.seq, 7);
 //! ```
 #![no_std]
+#![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
 #[cfg(feature = "node")]
 extern crate std;
