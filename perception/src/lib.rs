@@ -1,1 +1,35 @@
-#![doc = "placeholder"]
+//! The vservo perception process: Multimodal DEFINET inference on camera frames.
+//!
+//! - [`spec`]: the model contract that travels inside each ONNX file (units, normalisation, sizes).
+//! - [`preprocess`]: camera frame -> model input (crop, area resize, ROI mask, normalisation),
+//!   allocation-free per frame.
+//! - [`model`]: the tract-onnx runner. Loads `encoder.onnx`/`head.onnx` (and `full.onnx`), checks them
+//!   against the contract at start-up, caches the target's pooled features and runs one encoder and one
+//!   head per frame; a non-finite output is returned as invalid, a frame of the wrong size is rejected.
+//! - [`cli_infer`]: `perception infer`, one inference from PNG files, printed as JSON.
+//! - `ipc`: the process's iceoryx2 side.
+//!
+//! # Features
+//! - `multithread`: tract's multithreaded matrix products (`tract-linalg/multithread-mm`), used when
+//!   [`model::LoadOptions::threads`] is above 1.
+//!
+//! # Example
+//! ```no_run
+//! use perception::model::{Definet, LoadOptions};
+//! use perception::preprocess::Frame;
+//! let mut net = Definet::load("models/definet-small", &LoadOptions::default())?;
+//! let target = vec![0u8; 640 * 480];
+//! net.set_target(&Frame::new(640, 480, &target))?;
+//! let current = vec![0u8; 640 * 480];
+//! let c = net.infer(&Frame::new(640, 480, &current), &[[0.0; 6]; 2], &[[0.0; 6]; 2])?;
+//! if c.is_valid() {
+//!     println!("arm A dx = {} m", c.delta[0][0]);
+//! }
+//! # Ok::<(), perception::model::ModelError>(())
+//! ```
+
+pub mod cli_infer;
+pub mod ipc;
+pub mod model;
+pub mod preprocess;
+pub mod spec;

@@ -1,0 +1,156 @@
+"""Reader for the datasets that `vservo collect` writes (paper Algorithm 1).
+
+A dataset folder holds the model-size (ROI-applied, cropped, resized) grayscale images and one JSON
+file of labels. Every pair is
+
+    (target image I_j, current image I_{j-1}, current poses r_{j-1} of both arms,
+     current wrenches F_{j-1} of both arms)  ->  label r_j - r_{j-1} of both arms
+
+in SI units (m, rad, N, N m). The reader turns whatever the collector wrote into numpy arrays:
+
+    images   uint8  [n_images, H, W]
+    target   int64  [n_pairs]   index into images
+    current  int64  [n_pairs]
+    poses    float64 [n_pairs, 2, 6]   x, y, z [m], rx, ry, rz [rad] per arm, in the arm's base frame
+    wrenches float64 [n_pairs, 2, 6]   fx, fy, fz [N], tx, ty, tz [N m] per arm, sensor frame
+    delta    float64 [n_pairs, 2, 6]   r* - r per arm, same units as poses (angles wrapped to (-pi, pi])
+    roi_mask uint8  [H, W] or None     1 where the pixel is used, 0 where masked
+
+`load(dir)` dispatches on what it finds in the folder; `synth.py` writes the same layout as the
+collector so that the pipeline can be exercised without the simulator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from PIL import Image
+
+
+@dataclass
+class Dataset:
+    images: np.ndarray
+    target: np.ndarray
+    current: np.ndarray
+    poses: np.ndarray
+    wrenches: np.ndarray
+    delta: np.ndarray
+    roi_mask: np.ndarray | None
+    recipe: dict = field(default_factory=dict)
+    episode: np.ndarray | None = None  # press-down index per pair, for a split that never shares an episode
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.target.shape[0])
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        return int(self.images.shape[1]), int(self.images.shape[2])
+
+
+def wrap_angle(a):
+    """Wraps angles in radians to (-pi, pi]."""
+    return np.asarray(a) - 2.0 * np.pi * np.floor((np.asarray(a) + np.pi) / (2.0 * np.pi))
+
+
+def _read_png_gray(path: str) -> np.ndarray:
+    with Image.open(path) as im:
+        return np.asarray(im.convert("L"), dtype=np.uint8)
+
+
+_UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "rad": 1.0, "deg": math.pi / 180.0, "n": 1.0, "nm": 1.0, "n_m": 1.0, "n m": 1.0}
+
+
+def _scale_for(units: dict, key: str, default: str) -> float:
+    u = str(units.get(key, default)).strip().lower()
+    if u not in _UNIT_SCALE:
+        raise ValueError(f"dataset: unknown unit {u!r} for {key} (accepted: {sorted(_UNIT_SCALE)})")
+    return _UNIT_SCALE[u]
+
+
+def _pose_to_si(a: np.ndarray, units: dict) -> np.ndarray:
+    a = np.array(a, dtype=np.float64).reshape(-1, 2, 6)
+    a[..., :3] *= _scale_for(units, "pos", "m")
+    a[..., 3:] *= _scale_for(units, "rot", "rad")
+    return a
+
+
+def _wrench_to_si(a: np.ndarray, units: dict) -> np.ndarray:
+    a = np.array(a, dtype=np.float64).reshape(-1, 2, 6)
+    a[..., :3] *= _scale_for(units, "force", "N")
+    a[..., 3:] *= _scale_for(units, "torque", "Nm")
+    return a
+
+
+def _pick(d: dict, *names):
+    for n in names:
+        if n in d:
+            return d[n]
+    raise KeyError(f"none of {names} in {sorted(d)}")
+
+
+def load(root: str) -> Dataset:
+    """Loads a dataset folder written by `vservo collect` (or by `synth.py`).
+
+    Raises ValueError with the file and field when the layout is not understood.
+    """
+    labels_path = None
+    for name in ("labels.json", "dataset.json", "pairs.json", "index.json"):
+        p = os.path.join(root, name)
+        if os.path.exists(p):
+            labels_path = p
+            break
+    if labels_path is None:
+        raise ValueError(f"{root}: no labels.json/dataset.json/pairs.json/index.json")
+    with open(labels_path) as f:
+        meta = json.load(f)
+    units = meta.get("units", {})
+    pairs = _pick(meta, "pairs", "samples")
+
+    image_index: dict[str, int] = {}
+    images: list[np.ndarray] = []
+
+    def image_id(ref) -> int:
+        if isinstance(ref, int):
+            ref = meta["images"][ref]
+        if ref not in image_index:
+            image_index[ref] = len(images)
+            images.append(_read_png_gray(os.path.join(root, ref)))
+        return image_index[ref]
+
+    tgt, cur, poses, wr, de, ep = [], [], [], [], [], []
+    for k, p in enumerate(pairs):
+        try:
+            tgt.append(image_id(_pick(p, "target", "target_image")))
+            cur.append(image_id(_pick(p, "current", "current_image")))
+            poses.append(_pick(p, "current_pose", "poses", "pose"))
+            wr.append(_pick(p, "current_wrench", "wrenches", "wrench", "forces"))
+            de.append(_pick(p, "delta", "label", "pose_delta"))
+            ep.append(p.get("episode", k))
+        except KeyError as e:
+            raise ValueError(f"{labels_path}: pair {k}: {e}") from e
+    poses_a = _pose_to_si(np.array(poses), units)
+    delta_a = _pose_to_si(np.array(de), units)
+    delta_a[..., 3:] = wrap_angle(delta_a[..., 3:])
+    mask = None
+    mask_ref = meta.get("roi_mask")
+    if isinstance(mask_ref, str) and os.path.exists(os.path.join(root, mask_ref)):
+        mask = (_read_png_gray(os.path.join(root, mask_ref)) > 127).astype(np.uint8)
+    imgs = np.stack(images)
+    if mask is not None and mask.shape != imgs.shape[1:]:
+        raise ValueError(f"{root}: roi mask is {mask.shape}, images are {imgs.shape[1:]}")
+    return Dataset(
+        images=imgs,
+        target=np.array(tgt, dtype=np.int64),
+        current=np.array(cur, dtype=np.int64),
+        poses=poses_a,
+        wrenches=_wrench_to_si(np.array(wr), units),
+        delta=delta_a,
+        roi_mask=mask,
+        recipe=meta.get("recipe", {}),
+        episode=np.array(ep, dtype=np.int64),
+    )

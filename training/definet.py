@@ -1,0 +1,518 @@
+"""Multimodal DEFINET for a dual manipulator (Tokuda et al., sections III-B and III-D), in PyTorch.
+
+Two weight-shared image branches (a VGG backbone) see the ROI-applied current and target images; their
+feature maps are subtracted and globally average-pooled; the current poses of both arms and their
+force/torque readings each go through an FC-64 layer; the concatenation goes through two FC-256 layers
+and two FC-6 heads, one per arm, which predict r* - r.
+
+Because global average pooling is linear, GAP(f_cur - f_tgt) = GAP(f_cur) - GAP(f_tgt): the network is
+exported as an ENCODER (image -> pooled feature vector, run once on the target and once per frame on the
+current image) and a HEAD (pooled features of both, poses, forces -> 2 x 6), plus the FULL graph for
+comparison. Units and normalisation of every input and output travel in each ONNX file's metadata
+(key `vservo.spec`, JSON), so that the Rust side cannot disagree with training.
+
+    python training/definet.py train --data DIR --out models/NAME [--backbone small|vgg16] [--no-ft]
+    python training/definet.py export --out models/NAME     # re-export from models/NAME/checkpoint.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import dataset as ds  # noqa: E402
+
+CONTRACT_VERSION = 1
+AXES = ["x", "y", "z", "rx", "ry", "rz"]
+POSE_UNITS = ["m", "m", "m", "rad", "rad", "rad"]
+WRENCH_UNITS = ["N", "N", "N", "Nm", "Nm", "Nm"]
+# Floors on the per-component scale, so that an axis that never moves (z, rx, ry) is not blown up.
+POSE_STD_FLOOR = [1e-3, 1e-3, 1e-3, math.radians(0.5), math.radians(0.5), math.radians(0.5)]
+DELTA_STD_FLOOR = [1e-3, 1e-3, 1e-3, math.radians(1.0), math.radians(1.0), math.radians(1.0)]
+WRENCH_STD_FLOOR = [0.1, 0.1, 0.1, 0.01, 0.01, 0.01]
+
+BACKBONES = {
+    # The paper's VGG16 feature extractor (13 conv layers, 4 of its 5 pools; GAP follows).
+    "vgg16": [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512],
+    # Reduced-width VGG-style backbone: 5 conv layers, for camera rate on 2 CPU cores at 128 x 128.
+    "small": [16, "M", 32, "M", 64, "M", 64, "M", 128],
+}
+
+
+def make_backbone(kind: str, width_div: int = 1, batch_norm: bool = True) -> tuple[nn.Sequential, int]:
+    layers: list[nn.Module] = []
+    c_in = 1
+    for v in BACKBONES[kind]:
+        if v == "M":
+            layers.append(nn.MaxPool2d(2))
+            continue
+        c = max(1, int(v) // width_div)
+        layers.append(nn.Conv2d(c_in, c, 3, padding=1, bias=not batch_norm))
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(c))
+        layers.append(nn.ReLU(inplace=True))
+        c_in = c
+    return nn.Sequential(*layers), c_in
+
+
+class Encoder(nn.Module):
+    """image [B, 1, H, W] (normalised) -> pooled features [B, C]."""
+
+    def __init__(self, backbone: nn.Sequential):
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, image):
+        return self.backbone(image).mean(dim=(2, 3))
+
+
+class Head(nn.Module):
+    """(pooled current features, pooled target features, poses [B,2,6], forces [B,2,6]) -> [B, 2, 6]."""
+
+    def __init__(self, feat: int, use_ft: bool = True):
+        super().__init__()
+        self.use_ft = use_ft
+        self.pose_fc = nn.Sequential(nn.Linear(12, 64), nn.ReLU(inplace=True))
+        n = feat + 64
+        if use_ft:
+            self.ft_fc = nn.Sequential(nn.Linear(12, 64), nn.ReLU(inplace=True))
+            n += 64
+        self.trunk = nn.Sequential(nn.Linear(n, 256), nn.ReLU(inplace=True), nn.Linear(256, 256), nn.ReLU(inplace=True))
+        self.out_a = nn.Linear(256, 6)
+        self.out_b = nn.Linear(256, 6)
+
+    def forward(self, f_cur, f_tgt, poses, forces=None):
+        parts = [f_cur - f_tgt, self.pose_fc(poses.flatten(1))]
+        if self.use_ft:
+            parts.append(self.ft_fc(forces.flatten(1)))
+        h = self.trunk(torch.cat(parts, dim=1))
+        return torch.stack([self.out_a(h), self.out_b(h)], dim=1)
+
+
+class Definet(nn.Module):
+    def __init__(self, backbone: str = "small", width_div: int = 1, batch_norm: bool = True, use_ft: bool = True):
+        super().__init__()
+        bb, feat = make_backbone(backbone, width_div, batch_norm)
+        self.encoder = Encoder(bb)
+        self.head = Head(feat, use_ft)
+        self.feat = feat
+
+    def forward(self, img_cur, img_tgt, poses, forces=None):
+        return self.head(self.encoder(img_cur), self.encoder(img_tgt), poses, forces)
+
+
+class FullGraph(nn.Module):
+    """The single-graph export: both branches, subtraction, GAP and head in one ONNX."""
+
+    def __init__(self, net: Definet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, image_current, image_target, poses, *forces):
+        return self.net(image_current, image_target, poses, forces[0] if forces else None)
+
+
+class HeadGraph(nn.Module):
+    def __init__(self, head: Head):
+        super().__init__()
+        self.head = head
+
+    def forward(self, features_current, features_target, poses, *forces):
+        return self.head(features_current, features_target, poses, forces[0] if forces else None)
+
+
+def eq3_loss(pred, truth, weights=(1.0, 1.0, 1.0, 1.0)):
+    """Paper eq. 3: alpha|dt_A| + beta|deta_A| + gamma|dt_B| + epsilon|deta_B| (Euclidean norms), batch mean."""
+    d = pred - truth
+    eps = 1e-9
+    ta = torch.sqrt((d[:, 0, :3] ** 2).sum(1) + eps)
+    ra = torch.sqrt((d[:, 0, 3:] ** 2).sum(1) + eps)
+    tb = torch.sqrt((d[:, 1, :3] ** 2).sum(1) + eps)
+    rb = torch.sqrt((d[:, 1, 3:] ** 2).sum(1) + eps)
+    a, b, g, e = weights
+    return (a * ta + b * ra + g * tb + e * rb).mean()
+
+
+# ---------------------------------------------------------------- normalisation (the model contract)
+
+
+def circular_mean(a: np.ndarray, axis: int = 0) -> np.ndarray:
+    return np.arctan2(np.sin(a).mean(axis), np.cos(a).mean(axis))
+
+
+def fit_spec(d: ds.Dataset, train_idx: np.ndarray, use_ft: bool) -> dict:
+    """Normalisation statistics from the training split only."""
+    poses = d.poses[train_idx]
+    ref = poses.mean(0)
+    ref[:, 3:] = circular_mean(poses[:, :, 3:], 0)
+    rel = poses - ref
+    rel[:, :, 3:] = ds.wrap_angle(rel[:, :, 3:])
+    pose_std = np.maximum(rel.std(0), POSE_STD_FLOOR)
+    delta = d.delta[train_idx]
+    delta_mean = delta.mean(0)
+    delta_std = np.maximum(delta.std(0), DELTA_STD_FLOOR)
+    used = np.unique(np.concatenate([d.current[train_idx], d.target[train_idx]]))
+    px = d.images[used].astype(np.float64) / 255.0
+    h, w = d.image_shape
+    spec = {
+        "contract": CONTRACT_VERSION,
+        "image": {
+            "shape": [1, 1, h, w],
+            "layout": "NCHW, one grayscale channel, row-major, row 0 at the top",
+            "dtype": "f32",
+            "normalize": "x = (u8 / 255 - mean) / std",
+            "mean": float(px.mean()),
+            "std": float(max(px.std(), 1e-3)),
+        },
+        "poses": {
+            "shape": [1, 2, 6],
+            "rows": ["arm_a", "arm_b"],
+            "components": AXES,
+            "units": POSE_UNITS,
+            "frame": "each arm's end-effector pose in its own base frame, R = Rz(rz) Ry(ry) Rx(rx)",
+            "normalize": "x = d / std, d = pose - reference, angles of d wrapped to (-pi, pi]",
+            "reference": ref.tolist(),
+            "std": pose_std.tolist(),
+        },
+        "output": {
+            "name": "delta",
+            "shape": [1, 2, 6],
+            "rows": ["arm_a", "arm_b"],
+            "components": AXES,
+            "units": POSE_UNITS,
+            "meaning": "r* - r of each arm (target minus current), in the arm's base frame",
+            "denormalize": "delta = y * std + mean",
+            "mean": delta_mean.tolist(),
+            "std": delta_std.tolist(),
+            "servoed_axes": ["x", "y", "rz"],
+        },
+    }
+    if use_ft:
+        wr = d.wrenches[train_idx]
+        spec["forces"] = {
+            "shape": [1, 2, 6],
+            "rows": ["arm_a", "arm_b"],
+            "components": ["fx", "fy", "fz", "tx", "ty", "tz"],
+            "units": WRENCH_UNITS,
+            "frame": "bias-compensated wrench in each arm's sensor frame",
+            "normalize": "x = (wrench - mean) / std",
+            "mean": wr.mean(0).tolist(),
+            "std": np.maximum(wr.std(0), WRENCH_STD_FLOOR).tolist(),
+        }
+    return spec
+
+
+def norm_images(u8: np.ndarray, spec: dict, mask: np.ndarray | None) -> torch.Tensor:
+    x = u8.astype(np.float32)
+    if mask is not None:
+        x = x * mask.astype(np.float32)
+    x = (x / 255.0 - spec["image"]["mean"]) / spec["image"]["std"]
+    return torch.from_numpy(x.astype(np.float32)).unsqueeze(1)
+
+
+def norm_poses(p: np.ndarray, spec: dict) -> torch.Tensor:
+    s = spec["poses"]
+    d = p - np.array(s["reference"])
+    d[..., 3:] = ds.wrap_angle(d[..., 3:])
+    return torch.from_numpy((d / np.array(s["std"])).astype(np.float32))
+
+
+def norm_forces(f: np.ndarray, spec: dict) -> torch.Tensor:
+    s = spec["forces"]
+    return torch.from_numpy(((f - np.array(s["mean"])) / np.array(s["std"])).astype(np.float32))
+
+
+def norm_delta(y: np.ndarray, spec: dict) -> torch.Tensor:
+    s = spec["output"]
+    return torch.from_numpy(((y - np.array(s["mean"])) / np.array(s["std"])).astype(np.float32))
+
+
+def denorm_delta(y: np.ndarray, spec: dict) -> np.ndarray:
+    s = spec["output"]
+    return y.astype(np.float64) * np.array(s["std"]) + np.array(s["mean"])
+
+
+# ---------------------------------------------------------------- training
+
+
+def split_by_episode(d: ds.Dataset, val_frac: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out validation: whole press-down episodes, so no image is in both splits."""
+    ep = d.episode if d.episode is not None else np.arange(d.n_pairs)
+    uniq = np.unique(ep)
+    rng = np.random.default_rng(seed)
+    rng.shuffle(uniq)
+    n_val = max(1, int(round(len(uniq) * val_frac)))
+    val_eps = set(uniq[:n_val].tolist())
+    is_val = np.array([e in val_eps for e in ep])
+    return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
+
+
+def batch_tensors(d: ds.Dataset, idx: np.ndarray, spec: dict, use_ft: bool):
+    cur = norm_images(d.images[d.current[idx]], spec, d.roi_mask)
+    tgt = norm_images(d.images[d.target[idx]], spec, d.roi_mask)
+    poses = norm_poses(d.poses[idx], spec)
+    forces = norm_forces(d.wrenches[idx], spec) if use_ft else None
+    return cur, tgt, poses, forces
+
+
+@torch.no_grad()
+def evaluate(net: Definet, d: ds.Dataset, idx: np.ndarray, spec: dict, use_ft: bool, bs: int = 128):
+    net.eval()
+    preds, losses = [], []
+    for s in range(0, len(idx), bs):
+        b = idx[s : s + bs]
+        cur, tgt, poses, forces = batch_tensors(d, b, spec, use_ft)
+        y = net(cur, tgt, poses, forces)
+        losses.append(float(eq3_loss(y, norm_delta(d.delta[b], spec))) * len(b))
+        preds.append(denorm_delta(y.numpy(), spec))
+    pred = np.concatenate(preds)
+    err = pred - d.delta[idx]
+    err[..., 3:] = ds.wrap_angle(err[..., 3:])
+    return sum(losses) / len(idx), pred, err
+
+
+def per_axis_mae(err: np.ndarray) -> dict:
+    """Mean absolute error per arm and axis, translations in mm, rotations in deg."""
+    out = {}
+    for a, arm in enumerate(["arm_a", "arm_b"]):
+        m = np.abs(err[:, a, :]).mean(0)
+        out[arm] = {
+            **{f"{ax}_mm": float(m[i] * 1e3) for i, ax in enumerate(AXES[:3])},
+            **{f"{ax}_deg": float(math.degrees(m[3 + i])) for i, ax in enumerate(AXES[3:])},
+        }
+    return out
+
+
+def train(args) -> None:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    use_ft = not args.no_ft
+    t0 = time.time()
+    d = ds.load(args.data)
+    print(f"loaded {d.n_pairs} pairs, {d.images.shape[0]} images {d.image_shape} in {time.time() - t0:.1f}s", flush=True)
+    tr, va = split_by_episode(d, args.val_frac, args.seed)
+    spec = fit_spec(d, tr, use_ft)
+    spec["preprocess"] = preprocess_spec(args.data, d)
+    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft)
+    opt = torch.optim.Adadelta(net.parameters(), lr=args.lr)
+    weights = tuple(args.loss_weights)
+    os.makedirs(args.out, exist_ok=True)
+    history = []
+    best = (float("inf"), None)
+    rng = np.random.default_rng(args.seed)
+    deadline = t0 + args.max_minutes * 60.0 if args.max_minutes > 0 else float("inf")
+    for epoch in range(args.epochs):
+        net.train()
+        perm = rng.permutation(tr)
+        tl, n = 0.0, 0
+        te = time.time()
+        for s in range(0, len(perm), args.batch):
+            b = perm[s : s + args.batch]
+            cur, tgt, poses, forces = batch_tensors(d, b, spec, use_ft)
+            loss = eq3_loss(net(cur, tgt, poses, forces), norm_delta(d.delta[b], spec), weights)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tl += float(loss.detach()) * len(b)
+            n += len(b)
+        vl, _, err = evaluate(net, d, va, spec, use_ft)
+        mae = per_axis_mae(err)
+        history.append({"epoch": epoch + 1, "train_loss": tl / n, "val_loss": vl, "val_mae": mae, "seconds": time.time() - te})
+        print(
+            f"epoch {epoch + 1:3d} train {tl / n:.4f} val {vl:.4f}  "
+            f"A x {mae['arm_a']['x_mm']:.2f} y {mae['arm_a']['y_mm']:.2f} mm rz {mae['arm_a']['rz_deg']:.2f} deg  "
+            f"B x {mae['arm_b']['x_mm']:.2f} y {mae['arm_b']['y_mm']:.2f} mm rz {mae['arm_b']['rz_deg']:.2f} deg  "
+            f"({time.time() - te:.0f}s)",
+            flush=True,
+        )
+        if vl < best[0]:
+            best = (vl, epoch + 1)
+            torch.save({"state_dict": net.state_dict(), "spec": spec, "config": config(args)}, os.path.join(args.out, "checkpoint.pt"))
+        write_metrics(args, d, tr, va, spec, history, best, use_ft)
+        if time.time() > deadline:
+            print(f"time budget of {args.max_minutes} min reached after epoch {epoch + 1}", flush=True)
+            break
+    export(args.out)
+
+
+def config(args) -> dict:
+    return {k: v for k, v in vars(args).items() if k != "func"}
+
+
+def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
+    zero_err = -d.delta[va]  # predicting "no motion": the baseline any model must beat
+    best_row = next((h for h in history if h["epoch"] == best[1]), history[-1])
+    m = {
+        "model": os.path.basename(os.path.normpath(args.out)),
+        "uses_force_torque": use_ft,
+        "dataset": {
+            "dir": os.path.abspath(args.data),
+            "pairs": d.n_pairs,
+            "images": int(d.images.shape[0]),
+            "image_shape": list(d.image_shape),
+            "train_pairs": int(len(tr)),
+            "val_pairs": int(len(va)),
+            "split": f"by press-down episode, {args.val_frac:.0%} held out, seed {args.seed}",
+            "recipe": d.recipe,
+        },
+        "config": config(args),
+        "loss": "paper eq. 3 on normalised outputs, weights alpha, beta, gamma, epsilon = " + str(list(args.loss_weights)),
+        "optimizer": f"Adadelta(lr={args.lr})",
+        "best_epoch": best[1],
+        "val_mae": best_row["val_mae"],
+        "val_mae_zero_predictor": per_axis_mae(zero_err),
+        "history": history,
+        "normalization": {k: spec[k] for k in ("image", "poses", "forces", "output") if k in spec},
+    }
+    with open(os.path.join(args.out, "metrics.json"), "w") as f:
+        json.dump(m, f, indent=1)
+
+
+def preprocess_spec(data_dir: str, d: ds.Dataset) -> dict:
+    """How a camera frame becomes the model input, taken from the dataset's own description."""
+    h, w = d.image_shape
+    p = {
+        "source_width": 640,
+        "source_height": 480,
+        "crop": [80, 0, 480, 480],
+        "resize": "area",
+        "output_width": w,
+        "output_height": h,
+        "mask_fill": 0,
+    }
+    try:
+        with open(os.path.join(data_dir, "labels.json")) as f:
+            meta = json.load(f)
+        p.update(meta.get("preprocess", {}))
+    except (OSError, ValueError):
+        pass
+    if d.roi_mask is not None:
+        p["roi_mask_rle"] = rle(d.roi_mask)
+    return p
+
+
+def rle(mask: np.ndarray) -> list[int]:
+    """Run lengths of a 0/1 mask in row-major order, starting with a run of zeros (possibly empty)."""
+    flat = mask.reshape(-1).astype(np.uint8)
+    runs, cur, n = [], 0, 0
+    for v in flat:
+        if v == cur:
+            n += 1
+        else:
+            runs.append(n)
+            cur, n = v, 1
+    runs.append(n)
+    return [int(r) for r in runs]
+
+
+# ---------------------------------------------------------------- export
+
+
+def load_checkpoint(out: str):
+    ck = torch.load(os.path.join(out, "checkpoint.pt"), map_location="cpu", weights_only=False)
+    cfg = ck["config"]
+    use_ft = not cfg["no_ft"]
+    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft)
+    net.load_state_dict(ck["state_dict"])
+    net.eval()
+    return net, ck["spec"], cfg, use_ft
+
+
+def _onnx_export(module, args, path, in_names, out_names):
+    kw = dict(input_names=in_names, output_names=out_names, opset_version=17, do_constant_folding=True)
+    try:
+        torch.onnx.export(module, args, path, dynamo=False, **kw)
+    except TypeError:
+        torch.onnx.export(module, args, path, external_data=False, **kw)
+
+
+def export(out: str) -> None:
+    import onnx
+
+    net, spec, cfg, use_ft = load_checkpoint(out)
+    h, w = spec["image"]["shape"][2:]
+    img = torch.zeros(1, 1, h, w)
+    feat = torch.zeros(1, net.feat)
+    pz = torch.zeros(1, 2, 6)
+    graphs = {
+        "encoder": (net.encoder, (img,), ["image"], ["features"]),
+        "head": (
+            HeadGraph(net.head),
+            (feat, feat, pz) + ((pz,) if use_ft else ()),
+            ["features_current", "features_target", "poses"] + (["forces"] if use_ft else []),
+            ["delta"],
+        ),
+        "full": (
+            FullGraph(net),
+            (img, img, pz) + ((pz,) if use_ft else ()),
+            ["image_current", "image_target", "poses"] + (["forces"] if use_ft else []),
+            ["delta"],
+        ),
+    }
+    common = dict(spec)
+    common["feature_dim"] = net.feat
+    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"]}
+    common["uses_force_torque"] = use_ft
+    common["graphs"] = {
+        name: {"inputs": {n: list(a.shape) for n, a in zip(ins, args)}, "outputs": {outs[0]: [1, net.feat] if name == "encoder" else [1, 2, 6]}}
+        for name, (_, args, ins, outs) in graphs.items()
+    }
+    for name, (mod, args, ins, outs) in graphs.items():
+        path = os.path.join(out, f"{name}.onnx")
+        with torch.no_grad():
+            _onnx_export(mod, args, path, ins, outs)
+        m = onnx.load(path)
+        s = dict(common)
+        s["role"] = name
+        del m.metadata_props[:]
+        for k, v in (("vservo.spec", json.dumps(s)), ("vservo.role", name), ("vservo.contract", str(CONTRACT_VERSION))):
+            e = m.metadata_props.add()
+            e.key, e.value = k, v
+        onnx.checker.check_model(m)
+        onnx.save(m, path, save_as_external_data=False)
+        print(f"exported {path} ({os.path.getsize(path) / 1e6:.2f} MB)")
+    with open(os.path.join(out, "spec.json"), "w") as f:
+        json.dump(common, f, indent=1)
+    import fixture
+
+    fixture.write(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="Multimodal DEFINET: train and export")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train")
+    t.add_argument("--data", required=True, help="dataset folder written by `vservo collect`")
+    t.add_argument("--out", required=True, help="model folder, e.g. models/definet-small")
+    t.add_argument("--backbone", choices=sorted(BACKBONES), default="small")
+    t.add_argument("--width-div", type=int, default=1, help="divide every conv width by this (vgg16 at /4: 4)")
+    t.add_argument("--no-bn", action="store_true", help="plain VGG convs without batch norm (as in the paper)")
+    t.add_argument("--no-ft", action="store_true", help="ablation: no force/torque input")
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--batch", type=int, default=32)
+    t.add_argument("--lr", type=float, default=1.0, help="Adadelta learning rate")
+    t.add_argument("--loss-weights", type=float, nargs=4, default=[1.0, 1.0, 1.0, 1.0], metavar=("ALPHA", "BETA", "GAMMA", "EPSILON"))
+    t.add_argument("--val-frac", type=float, default=0.15)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--max-minutes", type=float, default=0.0, help="stop after the epoch that crosses this budget (0: none)")
+    t.set_defaults(func=train)
+    e = sub.add_parser("export")
+    e.add_argument("--out", required=True)
+    e.set_defaults(func=lambda a: export(a.out))
+    a = ap.parse_args()
+    a.func(a)
+
+
+if __name__ == "__main__":
+    main()
