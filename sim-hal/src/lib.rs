@@ -6,6 +6,8 @@
 //! the table, z up. The table is the plane z = 0. Each arm's base frame is a fixed transform
 //! in this frame; the controller only ever sees poses in its arm's base frame.
 
+pub mod cloth;
+
 /// Edge length of the square cloth, m.
 pub const CLOTH_SIZE_M: f64 = 0.25;
 /// Radius of each soft pressing pad, m.
