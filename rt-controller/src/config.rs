@@ -178,8 +178,8 @@ pub struct ArmConfig {
     /// The arm's base frame in the cell frame (camera and world live there).
     #[serde(default = "identity_pose")]
     pub base_in_cell: PoseMmDeg,
-    /// Centre of the task-space box, in the arm's base frame. Absent: the pose at which
-    /// servoing starts becomes the reference.
+    /// Centre of the task-space box, in the arm's base frame. Absent: the cell's reference
+    /// pose of this arm, `hal::kinematics::reference::POSES` (what the simulator is built on).
     #[serde(default)]
     pub reference_pose: Option<PoseMmDeg>,
 }
@@ -1037,10 +1037,9 @@ impl Config {
                 offset_m: s.offset_mm.map(|v| v * 1e-3),
             };
         }
-        let reference = [0, 1].map(|a| {
-            self.arms[a]
-                .reference_pose
-                .map(|p| pose_from_mm_deg(&p).to_array())
+        let reference = [0, 1].map(|a| match &self.arms[a].reference_pose {
+            Some(p) => pose_from_mm_deg(p).to_array(),
+            None => hal::kinematics::reference::POSES[a].to_array(),
         });
         Params {
             rate_hz: self.rate_hz,
@@ -1138,8 +1137,8 @@ pub struct Params {
     pub torque_max_nm: f64,
     /// Task-space half-widths `[m, m, m, rad, rad, rad]`.
     pub box_half: [f64; POSE_DIM],
-    /// Reference pose per arm as `[x, y, z, rx, ry, rz]`; `None`: captured at servo start.
-    pub reference: [Option<[f64; POSE_DIM]>; NUM_ARMS],
+    /// Reference pose per arm as `[x, y, z, rx, ry, rz]`.
+    pub reference: [[f64; POSE_DIM]; NUM_ARMS],
     pub stale_ns: u64,
     pub max_consecutive_overruns: u32,
     pub enable_timeout_ns: u64,

@@ -1,0 +1,447 @@
+//! The loop runner: fixed rate to absolute deadlines, real-time setup, timing, exit summary.
+//!
+//! [`run`] wraps [`Controller::step`] with its I/O: each cycle it sleeps to the next absolute
+//! deadline ([`Clock::sleep_until`]; `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` in
+//! [`MonotonicClock`]), exchanges with the cell ([`CellIo`]), takes the newest messages
+//! ([`MessageIo`]), steps, writes, publishes, and records wake-up latency and compute time in
+//! fixed-bound [`Histogram`]s. A cycle that ends after the next deadline is an overrun: the
+//! missed deadlines are counted and skipped, never caught up in a burst; the controller
+//! faults after the configured number in a row.
+//!
+//! The clock is passed in, so tests and lockstep simulation run in simulated time
+//! ([`SimClock`]).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use ipc_types::{ControllerStatus, LatencySummary, NUM_ARMS};
+use serde::Serialize;
+
+use crate::config::RtConfig;
+use crate::controller::{ArmInputs, Controller, CycleInputs, CycleOutputs};
+use crate::safety::fault_name;
+use crate::timing::Histogram;
+
+/// A monotonic clock the loop sleeps on.
+pub trait Clock {
+    /// Now, ns.
+    fn now_ns(&mut self) -> u64;
+    /// Returns at or after `deadline_ns` (immediately when it has passed).
+    fn sleep_until(&mut self, deadline_ns: u64);
+}
+
+/// `CLOCK_MONOTONIC` with absolute-deadline sleeps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_ns(&mut self) -> u64 {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+        unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+        ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) {
+        let ts = libc::timespec {
+            tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+        };
+        // Bounded: EINTR restarts the same absolute sleep, which cannot extend past the
+        // deadline; at most a few signals arrive per cycle.
+        for _ in 0..8 {
+            // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with
+            // TIMER_ABSTIME.
+            let rc = unsafe {
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    core::ptr::null_mut(),
+                )
+            };
+            if rc != libc::EINTR {
+                break;
+            }
+        }
+    }
+}
+
+/// Simulated time: sleeping jumps to the deadline, plus an optional injected lateness.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SimClock {
+    pub now_ns: u64,
+    /// Added to every wake-up (a model of scheduling latency).
+    pub wake_delay_ns: u64,
+    /// Added on every [`Clock::now_ns`] call after a wake-up (a model of compute time).
+    pub compute_ns: u64,
+}
+
+impl Clock for SimClock {
+    fn now_ns(&mut self) -> u64 {
+        let t = self.now_ns;
+        self.now_ns += self.compute_ns;
+        t
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) {
+        if deadline_ns > self.now_ns {
+            self.now_ns = deadline_ns;
+        }
+        self.now_ns += self.wake_delay_ns;
+    }
+}
+
+/// The cell side of a cycle (a `hal` bus and its drive/sensor views).
+pub trait CellIo {
+    /// Writes the outputs staged by the last [`CellIo::write`] and reads the newest feedback.
+    /// Returns false when the exchange failed (then `arms` keeps the last good feedback).
+    fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; NUM_ARMS]) -> bool;
+    /// Stages this cycle's commands and power requests.
+    fn write(&mut self, out: &CycleOutputs);
+}
+
+/// The message side of a cycle (the iceoryx2 endpoint, or nothing).
+pub trait MessageIo {
+    /// Fills `inputs.correction` (and features) with the newest messages, and answers pending
+    /// operator commands through `controller`.
+    fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller);
+    /// Publishes the cycle's state, and `status` when one is due.
+    fn publish(&mut self, out: &CycleOutputs, status: Option<&ControllerStatus>);
+}
+
+/// No messages: a controller driven only by its own commands (tests, benchmarks).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoMessages;
+
+impl MessageIo for NoMessages {
+    fn receive(&mut self, _inputs: &mut CycleInputs, _controller: &mut Controller) {}
+    fn publish(&mut self, _out: &CycleOutputs, _status: Option<&ControllerStatus>) {}
+}
+
+/// When to stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunLimits {
+    /// Stop after this many cycles (`u64::MAX`: no limit).
+    pub max_cycles: u64,
+    /// Stop after this long from the first deadline (`u64::MAX`: no limit).
+    pub max_duration_ns: u64,
+    /// Status is published every this many cycles (and on every mode change).
+    pub status_every: u64,
+}
+
+impl Default for RunLimits {
+    fn default() -> Self {
+        Self {
+            max_cycles: u64::MAX,
+            max_duration_ns: u64::MAX,
+            status_every: 100,
+        }
+    }
+}
+
+/// Counters and histograms of a run.
+#[derive(Debug, Clone, Default)]
+pub struct LoopStats {
+    pub cycles: u64,
+    /// Deadlines missed (skipped).
+    pub overruns: u64,
+    pub consecutive_overruns: u32,
+    pub wake_latency: Histogram,
+    pub compute: Histogram,
+}
+
+/// Hooks a run calls every cycle (tests inject corrections here; the binary does nothing).
+pub trait CycleHook {
+    /// Before the step: may change `inputs`.
+    fn before_step(&mut self, _cycle: u64, _now_ns: u64, _inputs: &mut CycleInputs) {}
+}
+
+/// No hook.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoHook;
+impl CycleHook for NoHook {}
+
+/// Everything the loop needs, owned for the run.
+#[derive(Debug)]
+pub struct Runner<C, K, M, H = NoHook> {
+    pub controller: Controller,
+    pub clock: C,
+    pub cell: K,
+    pub messages: M,
+    pub hook: H,
+    pub stats: LoopStats,
+    inputs: CycleInputs,
+}
+
+impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook> Runner<C, K, M, H> {
+    pub fn new(controller: Controller, clock: C, cell: K, messages: M, hook: H) -> Self {
+        Self {
+            controller,
+            clock,
+            cell,
+            messages,
+            hook,
+            stats: LoopStats::default(),
+            inputs: CycleInputs::default(),
+        }
+    }
+
+    /// Runs until `limits`, `stop` or a completed shutdown. Nothing in here allocates.
+    pub fn run(&mut self, limits: &RunLimits, stop: &AtomicBool) {
+        let period = self.controller.params().period_ns;
+        let start = self.clock.now_ns();
+        let mut deadline = start + period;
+        let mut last_mode = u8::MAX;
+        let mut cycles_this_run = 0u64;
+        while cycles_this_run < limits.max_cycles
+            && deadline.saturating_sub(start) <= limits.max_duration_ns
+            && !stop.load(Ordering::Relaxed)
+        {
+            self.clock.sleep_until(deadline);
+            let woke = self.clock.now_ns();
+            self.stats
+                .wake_latency
+                .record(woke.saturating_sub(deadline));
+            self.step_once(woke, limits, &mut last_mode);
+            cycles_this_run += 1;
+            let end = self.clock.now_ns();
+            self.stats.compute.record(end.saturating_sub(woke));
+            // The next deadline has passed: count the deadlines missed and skip them.
+            let next = deadline + period;
+            if end > next {
+                let missed = (end - deadline) / period;
+                self.stats.overruns += missed;
+                self.stats.consecutive_overruns = self.stats.consecutive_overruns.saturating_add(1);
+                deadline += (missed + 1) * period;
+            } else {
+                self.stats.consecutive_overruns = 0;
+                deadline = next;
+            }
+            if self.controller.outputs().shutdown_complete {
+                break;
+            }
+        }
+    }
+
+    /// One cycle's body (exchange, messages, step, write, publish) at time `now_ns`.
+    pub fn step_once(&mut self, now_ns: u64, limits: &RunLimits, last_mode: &mut u8) {
+        self.inputs.hal_ok = self.cell.exchange(now_ns, &mut self.inputs.arms);
+        self.inputs.correction = None;
+        self.inputs.features = None;
+        self.inputs.command = None;
+        self.inputs.consecutive_overruns = self.stats.consecutive_overruns;
+        self.messages
+            .receive(&mut self.inputs, &mut self.controller);
+        self.hook
+            .before_step(self.stats.cycles, now_ns, &mut self.inputs);
+        self.stats.cycles += 1;
+        let out = self.controller.step(&self.inputs, now_ns);
+        self.cell.write(out);
+        let status_due = out.status.mode != *last_mode
+            || (limits.status_every > 0 && self.stats.cycles.is_multiple_of(limits.status_every));
+        if status_due {
+            *last_mode = out.status.mode;
+            let mut status = out.status;
+            status.overruns = self.stats.overruns;
+            status.wake_latency = self.stats.wake_latency.summary();
+            status.compute = self.stats.compute.summary();
+            self.messages.publish(out, Some(&status));
+        } else {
+            self.messages.publish(out, None);
+        }
+    }
+
+    /// The exit summary of the run so far.
+    pub fn summary(&self) -> RunSummary {
+        RunSummary::new(&self.stats, &self.controller)
+    }
+}
+
+/// Latency percentiles in microseconds, for JSON.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LatencyUs {
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl From<LatencySummary> for LatencyUs {
+    fn from(s: LatencySummary) -> Self {
+        Self {
+            p50: s.p50_ns as f64 / 1e3,
+            p99: s.p99_ns as f64 / 1e3,
+            p999: s.p999_ns as f64 / 1e3,
+            max: s.max_ns as f64 / 1e3,
+        }
+    }
+}
+
+/// One fault of the summary.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultEntry {
+    pub stamp_ns: u64,
+    pub cause: &'static str,
+    pub arm: Option<u8>,
+    pub joint: Option<u8>,
+    pub value: Option<f64>,
+}
+
+/// The exit summary: `{"cycles", "overruns", "faults": [...], "wake_latency_us": {...},
+/// "compute_us": {...}}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub cycles: u64,
+    pub overruns: u64,
+    pub faults: Vec<FaultEntry>,
+    pub wake_latency_us: LatencyUs,
+    pub compute_us: LatencyUs,
+}
+
+impl RunSummary {
+    /// Built after the loop (allocates).
+    pub fn new(stats: &LoopStats, controller: &Controller) -> Self {
+        let faults = controller
+            .fault_log()
+            .entries()
+            .iter()
+            .map(|f| FaultEntry {
+                stamp_ns: f.stamp_ns,
+                cause: fault_name(f.cause),
+                arm: (f.arm != u8::MAX).then_some(f.arm),
+                joint: (f.joint != u8::MAX).then_some(f.joint),
+                value: f.value.is_finite().then_some(f.value),
+            })
+            .collect();
+        Self {
+            cycles: stats.cycles,
+            overruns: stats.overruns,
+            faults,
+            wake_latency_us: stats.wake_latency.summary().into(),
+            compute_us: stats.compute.summary().into(),
+        }
+    }
+
+    /// Human-readable lines.
+    pub fn to_text(&self) -> String {
+        let l = |name: &str, s: &LatencyUs| {
+            format!(
+                "{name}: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+                s.p50, s.p99, s.p999, s.max
+            )
+        };
+        let mut out = format!(
+            "cycles {}, overruns {}, faults {}\n{}\n{}\n",
+            self.cycles,
+            self.overruns,
+            self.faults.len(),
+            l("wake-up latency", &self.wake_latency_us),
+            l("compute", &self.compute_us)
+        );
+        for f in &self.faults {
+            out.push_str(&format!(
+                "fault at {} ns: {} (arm {:?}, joint {:?}, value {:?})\n",
+                f.stamp_ns, f.cause, f.arm, f.joint, f.value
+            ));
+        }
+        out
+    }
+
+    /// The JSON document.
+    ///
+    /// # Errors
+    /// Never in practice (the types serialise infallibly); serde_json's error otherwise.
+    pub fn to_json(&self) -> Result<String, serde_json::Error> {
+        serde_json::to_string_pretty(self)
+    }
+}
+
+/// What real-time setup achieved: one line per setting that was not applied.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtReport {
+    pub applied: Vec<String>,
+    pub not_applied: Vec<String>,
+}
+
+fn errno_text() -> String {
+    std::io::Error::last_os_error().to_string()
+}
+
+/// Applies SCHED_FIFO, CPU affinity and mlockall to the calling thread/process as configured.
+/// Nothing is skipped silently: each setting is either applied or reported with its reason.
+/// Call after every IPC port exists (iceoryx2's shared memory must be mapped before
+/// `mlockall`).
+pub fn apply_rt(rt: &RtConfig) -> RtReport {
+    let mut r = RtReport::default();
+    if rt.sched_fifo_priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: rt.sched_fifo_priority as libc::c_int,
+        };
+        // SAFETY: a valid sched_param for the calling thread (pid 0).
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            r.applied
+                .push(format!("SCHED_FIFO priority {}", rt.sched_fifo_priority));
+        } else {
+            r.not_applied.push(format!(
+                "SCHED_FIFO priority {} not applied: {} (needs CAP_SYS_NICE or an rtprio limit)",
+                rt.sched_fifo_priority,
+                errno_text()
+            ));
+        }
+    } else {
+        r.not_applied
+            .push("SCHED_FIFO not requested (rt.sched_fifo_priority = 0)".to_owned());
+    }
+    match rt.cpu {
+        Some(cpu) => {
+            // SAFETY: cpu_set_t is plain data; CPU_SET stays within it (cpu < CPU_SETSIZE was
+            // validated with the config).
+            let rc = unsafe {
+                let mut set: libc::cpu_set_t = core::mem::zeroed();
+                libc::CPU_SET(cpu as usize, &mut set);
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+            };
+            if rc == 0 {
+                r.applied.push(format!("pinned to CPU {cpu}"));
+            } else {
+                r.not_applied
+                    .push(format!("CPU affinity {cpu} not applied: {}", errno_text()));
+            }
+        }
+        None => r
+            .not_applied
+            .push("CPU affinity not requested (rt.cpu absent)".to_owned()),
+    }
+    if rt.mlockall {
+        // SAFETY: mlockall has no memory-safety preconditions.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            r.applied
+                .push("mlockall(MCL_CURRENT | MCL_FUTURE)".to_owned());
+        } else {
+            r.not_applied.push(format!(
+                "mlockall not applied: {} (needs CAP_IPC_LOCK or a memlock limit)",
+                errno_text()
+            ));
+        }
+    } else {
+        r.not_applied
+            .push("mlockall not requested (rt.mlockall = false)".to_owned());
+    }
+    r
+}
+
+/// Pre-faults `bytes` of stack so the loop never takes a page fault growing it.
+pub fn prefault_stack() {
+    const BYTES: usize = 256 * 1024;
+    let mut buf = [0u8; BYTES];
+    for i in (0..BYTES).step_by(4096) {
+        // SAFETY: i < BYTES; volatile keeps the writes from being optimised away.
+        unsafe { core::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
+    }
+    core::hint::black_box(&buf);
+}
