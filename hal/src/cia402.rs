@@ -227,8 +227,10 @@ impl Command {
 ///
 /// The owner calls [`Device::boot`] once (Not ready to switch on -> Switch on disabled, the
 /// automatic transition 1), [`Device::apply`] with every received controlword, and
-/// [`Device::raise_fault`] when its own supervision trips (limit, watchdog); a fault reaction
-/// completes on the next [`Device::apply`] (the simulated drive stops within one cycle).
+/// [`Device::raise_fault`] when its own supervision trips (limit, watchdog), then
+/// [`Device::finish_fault_reaction`] once the fault reaction (braking) is done: the drive, not
+/// the master, decides when Fault reaction active ends, so a drive whose master went silent
+/// still reaches Fault.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Device {
     state: State,
@@ -290,6 +292,13 @@ impl Device {
         }
     }
 
+    /// Ends a running fault reaction: Fault reaction active -> Fault. No effect otherwise.
+    pub fn finish_fault_reaction(&mut self) {
+        if self.state == State::FaultReactionActive {
+            self.state = State::Fault;
+        }
+    }
+
     /// Applies one received controlword: at most one transition of the state machine.
     pub fn apply(&mut self, controlword: u16) {
         let rising_reset = controlword & cw::FAULT_RESET_BIT != 0
@@ -300,7 +309,7 @@ impl Device {
         use State as S;
         self.state = match (self.state, cmd) {
             (S::NotReadyToSwitchOn, _) => S::NotReadyToSwitchOn,
-            (S::FaultReactionActive, _) => S::Fault,
+            (S::FaultReactionActive, _) => S::FaultReactionActive,
             (S::Fault, C::FaultReset) if rising_reset => {
                 self.error_code = 0;
                 S::SwitchOnDisabled
@@ -359,7 +368,7 @@ mod tests {
             }
             State::Fault => {
                 d.raise_fault(0x1234);
-                d.apply(0);
+                d.finish_fault_reaction();
                 return d;
             }
         };
@@ -442,7 +451,8 @@ mod tests {
             (S::QuickStopActive, 0x02, S::QuickStopActive),
             (S::QuickStopActive, 0x00, S::SwitchOnDisabled),
             (S::QuickStopActive, 0x0F, S::OperationEnabled),
-            (S::FaultReactionActive, 0x0F, S::Fault),
+            (S::FaultReactionActive, 0x0F, S::FaultReactionActive),
+            (S::FaultReactionActive, 0x80, S::FaultReactionActive),
             (S::Fault, 0x0F, S::Fault),
             (S::Fault, 0x80, S::SwitchOnDisabled),
         ];
@@ -460,6 +470,7 @@ mod tests {
         d.apply(0x80);
         d.raise_fault(0x8612);
         assert_eq!(d.error_code(), 0x8612);
+        d.finish_fault_reaction();
         d.apply(0x80);
         assert_eq!(d.state(), State::Fault);
         d.apply(0x80);
@@ -548,6 +559,7 @@ mod tests {
         let mut m = Master::new();
         let mut d = device_in(State::OperationEnabled);
         d.raise_fault(0x8130);
+        d.finish_fault_reaction();
         // Enable never resets a fault.
         for _ in 0..5 {
             d.apply(m.next_controlword(PowerRequest::Enable, d.statusword()));
