@@ -19,6 +19,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The main job: run the real processes together (see `vservo demo --help`).
+    Demo(cli::demo::Args),
     /// Latency benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -36,6 +38,7 @@ enum BenchCommand {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Demo(args) => cli::demo::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }

@@ -1,1 +1,2 @@
 pub mod bench_ipc;
+pub mod demo;
