@@ -22,12 +22,23 @@
 //! - `ethercat`: EtherCAT master backend via SOEM (GPL-2.0-only: a binary built with it and
 //!   distributed is GPL-2.0).
 //! - `socketcan`: CANopen master backend over Linux SocketCAN.
+//! - `sim-bus`: [`sim_bus::SimBusClient`], the [`CellBus`] to the simulated world process
+//!   over iceoryx2.
+//!
+//! # Modules
+//! - [`kinematics`]: VS-068 forward kinematics, geometric Jacobian, limits, IK, reference poses.
+//! - [`cia402`]: sans-I/O CiA 402 power state machine, master and device side.
+//! - [`cell`]: [`cell::Cell`], the process image over any [`CellBus`], with per-arm views that
+//!   implement [`DriveGroup`] and [`ForceTorqueSensor`].
+//! - [`conformance`]: the trait contracts as checks, run against every backend's tests.
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
 pub mod cell;
 pub mod cia402;
 pub mod conformance;
 pub mod kinematics;
+#[cfg(feature = "sim-bus")]
+pub mod sim_bus;
 
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{DriveState, NUM_JOINTS, Wrench};

@@ -26,6 +26,8 @@
 //!   ground truth for oracles and labels; the camera's frame clock.
 //! - [`lockstep`]: [`lockstep::LockstepCell`], the world as an in-process [`hal::CellBus`].
 //! - [`pacing`]: wall-clock pacing for the real-time world process.
+//! - [`sim_bus`]: [`sim_bus::SimBusServer`], the world served over iceoryx2 to
+//!   `hal::sim_bus::SimBusClient` (lockstep or real time).
 //!
 //! # Example
 //! ```
@@ -49,6 +51,7 @@ pub mod drive;
 pub mod ft;
 pub mod lockstep;
 pub mod pacing;
+pub mod sim_bus;
 pub mod world;
 
 use hal::cell::ArmId;

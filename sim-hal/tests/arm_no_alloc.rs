@@ -1,0 +1,95 @@
+//! Proof for the hard-loop rule "no allocation after start-up": a counting global allocator
+//! around many cycles of everything the controller calls each cycle (cell exchange, views,
+//! kinematics), with the lockstep world (spring and cloth fabric) on the other side of the bus.
+//!
+//! One test function only: the counter is global, and a second test running in parallel
+//! would add its own allocations.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use hal::cell::{ArmId, Cell};
+use hal::kinematics::ArmModel;
+use hal::{CellBus, DriveGroup, ForceTorqueSensor, PowerRequest};
+use nalgebra::Vector6;
+use sim_hal::lockstep::LockstepCell;
+use sim_hal::world::{World, WorldConfig};
+
+struct Counting;
+
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// One controller-like cycle: read, kinematics, a resolved-rate command, write.
+fn cycle<B: CellBus>(cell: &mut Cell<B>, model: &ArmModel, k: u64) -> f64 {
+    let mut acc = 0.0;
+    for arm in ArmId::ALL {
+        let mut view = cell.arm(arm);
+        let fb = view.feedback().expect("fb");
+        let ft = view.reading().expect("ft");
+        let pose = model.pose(&fb.q_rad);
+        let j = model.jacobian(&fb.q_rad);
+        let twist = Vector6::new(1e-3 * (k as f64 * 1e-3).sin(), 0.0, 0.0, 0.0, 0.0, 0.0);
+        let qd = j.lu().solve(&twist).unwrap_or_else(Vector6::zeros);
+        view.command_velocity(&core::array::from_fn(|i| qd[i]))
+            .expect("stage");
+        acc += pose.pos_m[0] + ft.wrench.force_n[2];
+    }
+    cell.exchange(k * 1_000_000).expect("exchange");
+    acc
+}
+
+fn count_cycles<B: CellBus>(mut cell: Cell<B>, warmup: u64, measured: u64) -> u64 {
+    let model = ArmModel::vs068();
+    cell.exchange(0).expect("exchange");
+    for arm in ArmId::ALL {
+        cell.arm(arm)
+            .request_power(PowerRequest::Enable)
+            .expect("stage");
+        cell.arm(arm).tare().expect("tare");
+    }
+    let mut sink = 0.0;
+    for k in 1..=warmup {
+        sink += cycle(&mut cell, &model, k);
+    }
+    let before = ALLOCS.load(Ordering::Relaxed);
+    for k in warmup + 1..=warmup + measured {
+        sink += cycle(&mut cell, &model, k);
+    }
+    let after = ALLOCS.load(Ordering::Relaxed);
+    assert!(sink.is_finite());
+    after - before
+}
+
+#[test]
+fn hard_loop_path_allocates_nothing() {
+    let spring = Cell::new(LockstepCell::new(
+        World::with_spring_contact(WorldConfig::default()).expect("world"),
+    ));
+    assert_eq!(count_cycles(spring, 10, 5000), 0, "spring world");
+    // The cloth sizes its buffers at construction; pads pressing from the first step on.
+    let cloth = Cell::new(LockstepCell::new(
+        World::new(WorldConfig::default()).expect("world"),
+    ));
+    assert_eq!(count_cycles(cloth, 10, 1000), 0, "cloth world");
+}

@@ -1,0 +1,150 @@
+//! The world behind the iceoryx2 sim bus: the same conformance checks as in process, and
+//! cross-process lockstep giving the very same inputs as `LockstepCell`.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread;
+use std::time::Duration;
+
+use hal::cell::{ArmId, Cell};
+use hal::sim_bus::{SimBusClient, SyncMode};
+use hal::{CellBus, DriveGroup, PowerRequest};
+use ipc_types::NUM_JOINTS;
+use ipc_types::bus::BusInputs;
+use sim_hal::contact::SpringContact;
+use sim_hal::lockstep::LockstepCell;
+use sim_hal::sim_bus::SimBusServer;
+use sim_hal::world::{World, WorldConfig};
+
+/// A process group of its own per test, so parallel tests never share services.
+fn prefix(test: &str) -> String {
+    format!("vsimbus_{}_{test}_", std::process::id())
+}
+
+/// Runs a lockstep server on its own thread until the returned flag is set; the join
+/// handle gives the world back.
+fn spawn_server(
+    prefix: String,
+    cfg: WorldConfig,
+) -> (Arc<AtomicBool>, thread::JoinHandle<World<SpringContact>>) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let handle = thread::spawn(move || {
+        let config = ipc_types::node::config(Some(&prefix)).expect("config");
+        let mut server = SimBusServer::open(&config, "world").expect("server");
+        let mut world = World::with_spring_contact(cfg).expect("world");
+        while !flag.load(Ordering::Relaxed) {
+            if !server.serve_lockstep(&mut world).expect("serve") {
+                thread::yield_now();
+            }
+        }
+        world
+    });
+    (stop, handle)
+}
+
+fn client(prefix: &str) -> SimBusClient {
+    let config = ipc_types::node::config(Some(prefix)).expect("config");
+    // Generous: a loaded CI machine may deschedule the server thread for a while.
+    SimBusClient::open(
+        &config,
+        "controller",
+        SyncMode::Lockstep,
+        Duration::from_secs(5),
+    )
+    .expect("client")
+}
+
+#[test]
+fn conformance_over_the_sim_bus() {
+    let p = prefix("conf");
+    for arm in ArmId::ALL {
+        let (stop, server) = spawn_server(format!("{p}{}", arm.index()), WorldConfig::default());
+        let mut cell = Cell::new(client(&format!("{p}{}", arm.index())));
+        hal::conformance::drive_group(&mut cell, arm).expect("drive group over sim bus");
+        hal::conformance::force_torque(&mut cell, arm, 0.2).expect("F/T over sim bus");
+        stop.store(true, Ordering::Relaxed);
+        server.join().expect("server thread");
+    }
+}
+
+fn command(cell: &mut Cell<impl CellBus>, k: u64) {
+    for arm in ArmId::ALL {
+        let mut view = cell.arm(arm);
+        view.request_power(PowerRequest::Enable).expect("stage");
+        let t = k as f64 * 1e-3;
+        let qd: [f64; NUM_JOINTS] =
+            core::array::from_fn(|j| 0.05 * (t * (1.0 + j as f64) + arm.index() as f64).sin());
+        view.command_velocity(&qd).expect("stage");
+    }
+}
+
+#[test]
+fn ipc_lockstep_matches_in_process_lockstep_bit_for_bit() {
+    let cfg = WorldConfig {
+        seed: 21,
+        ..WorldConfig::default()
+    };
+    let n = 400;
+    let mut local = Cell::new(LockstepCell::new(
+        World::with_spring_contact(cfg.clone()).expect("world"),
+    ));
+    let mut expect: Vec<BusInputs> = Vec::new();
+    for k in 0..n {
+        command(&mut local, k);
+        local.exchange(k * 1_000_000).expect("exchange");
+        expect.push(*local.inputs());
+    }
+
+    let p = prefix("bits");
+    let (stop, server) = spawn_server(p.clone(), cfg);
+    let mut remote = Cell::new(client(&p));
+    for k in 0..n {
+        command(&mut remote, k);
+        remote.exchange(k * 1_000_000).expect("exchange");
+        let got = remote.inputs();
+        let want = &expect[k as usize];
+        assert_eq!(got.stamp_ns, want.stamp_ns, "cycle {k}");
+        for a in 0..2 {
+            for j in 0..NUM_JOINTS {
+                assert_eq!(
+                    got.drives[a][j].position_rad.to_bits(),
+                    want.drives[a][j].position_rad.to_bits(),
+                    "cycle {k} arm {a} joint {j}"
+                );
+                assert_eq!(got.drives[a][j].statusword, want.drives[a][j].statusword);
+            }
+            assert_eq!(
+                got.ft[a].wrench.to_array().map(f64::to_bits),
+                want.ft[a].wrench.to_array().map(f64::to_bits)
+            );
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    let world = server.join().expect("server thread");
+    let local_world = local.into_bus().into_world();
+    for arm in ArmId::ALL {
+        assert_eq!(
+            world.flange_pose_base(arm).to_array().map(f64::to_bits),
+            local_world
+                .flange_pose_base(arm)
+                .to_array()
+                .map(f64::to_bits)
+        );
+    }
+}
+
+#[test]
+fn client_times_out_without_a_world() {
+    let p = prefix("none");
+    let config = ipc_types::node::config(Some(&p)).expect("config");
+    let mut bus =
+        SimBusClient::open(&config, "lonely", SyncMode::Latest, Duration::ZERO).expect("client");
+    let mut inputs = BusInputs::new(0, 0);
+    let before = inputs;
+    let err = bus
+        .exchange(&ipc_types::bus::BusOutputs::new(1, 0), &mut inputs)
+        .expect_err("nobody answers");
+    assert_eq!(hal::Error::kind(&err), hal::ErrorKind::Timeout);
+    assert_eq!(inputs, before);
+}
