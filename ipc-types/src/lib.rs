@@ -587,6 +587,40 @@ impl CommandReply {
     }
 }
 
+/// Published by the simulated world only: the ground truth that no real cell has, for the
+/// demo's report, the oracle baseline and the benchmarks. Never read by the controller.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("vservo::SimTruth")]
+pub struct SimTruth {
+    pub schema_version: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+    /// Simulated time of this truth (the bus clock).
+    pub stamp_ns: u64,
+    /// True flange pose of each arm in its base frame (from the true, unquantised joints).
+    pub flange_pose_base: [Pose; NUM_ARMS],
+    /// Highest point of the fabric above the table.
+    pub max_height_m: f64,
+    /// Force of the fabric on each pad, cell frame.
+    pub pad_force_cell_n: [[f64; 3]; NUM_ARMS],
+}
+
+impl SimTruth {
+    /// A zeroed truth with the current schema version.
+    pub fn new(seq: u64, stamp_ns: u64) -> Self {
+        Self {
+            schema_version: SCHEMA_VERSION,
+            _reserved: 0,
+            seq,
+            stamp_ns,
+            flange_pose_base: [Pose::default(); NUM_ARMS],
+            max_height_m: 0.0,
+            pad_force_cell_n: [[0.0; 3]; NUM_ARMS],
+        }
+    }
+}
+
 /// Fails the build when a type's size changes: bump [`SCHEMA_VERSION`] and the number together.
 macro_rules! assert_size {
     ($t:ty, $n:expr) => {
@@ -607,6 +641,7 @@ assert_size!(LatencySummary, 32);
 assert_size!(ControllerStatus, 80 + 64);
 assert_size!(OperatorCommand, 24 + 96);
 assert_size!(CommandReply, 32);
+assert_size!(SimTruth, 24 + 96 + 8 + 48);
 assert_size!(bus::DriveOutput, 16);
 assert_size!(bus::DriveInput, 24);
 assert_size!(bus::FtInput, 56);

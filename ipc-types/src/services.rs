@@ -65,6 +65,9 @@ pub const SIM_BUS_OUTPUTS: PubSubSpec = PubSubSpec::latest("vservo/sim_bus/outpu
 /// simulated cell -> rt-controller, every cycle (the sim bus inputs).
 pub const SIM_BUS_INPUTS: PubSubSpec = PubSubSpec::latest("vservo/sim_bus/inputs");
 
+/// simulated world -> anyone: ground truth (never read by the controller).
+pub const SIM_TRUTH: PubSubSpec = PubSubSpec::latest("vservo/sim/truth");
+
 /// Operator commands to rt-controller.
 pub const CONTROLLER_COMMAND: ReqResSpec = ReqResSpec {
     name: "vservo/controller/command",

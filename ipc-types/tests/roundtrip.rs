@@ -95,6 +95,11 @@ proptest! {
     }
 
     #[test]
+    fn sim_truth(seed: u64) {
+        pubsub_roundtrip::<SimTruth>("t/sim_truth", random(&mut rng_from(seed)));
+    }
+
+    #[test]
     fn bus_outputs(seed: u64) {
         pubsub_roundtrip::<BusOutputs>("t/bus_outputs", random(&mut rng_from(seed)));
     }

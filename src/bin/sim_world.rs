@@ -1,0 +1,225 @@
+//! `sim-world`: the simulated dual-arm fabric cell as its own process, paced by the wall clock.
+//!
+//! It is the other side of the controller's sim bus: every period it takes the newest
+//! `BusOutputs`, steps the world (drives, fabric, F/T sensors) by one period, and publishes
+//! the `BusInputs` the devices report. At 60 fps of simulated time it renders the camera on a
+//! render thread (never in the stepping loop) straight into a loaned shared-memory frame, and
+//! at 100 Hz it publishes the ground truth (`SimTruth`) that only a simulator has.
+//!
+//! Stamps are `CLOCK_MONOTONIC` nanoseconds: simulated time plus the monotonic time at start
+//! plus the periods the pacer had to skip, so the controller's, perception's and the world's
+//! stamps share one clock.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use ipc_types::bus::{BusInputs, BusOutputs};
+use ipc_types::node;
+use ipc_types::services::{CAMERA_FRAME, SIM_BUS_INPUTS, SIM_BUS_OUTPUTS, SIM_TRUTH};
+use ipc_types::{FrameHeader, SimTruth};
+use sim_hal::camera::{Camera, CameraParams};
+use sim_hal::cloth::{Cloth, PadPose};
+use sim_hal::pacing::Pacer;
+use sim_hal::world::{World, WorldConfig};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::Duration;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "sim-world",
+    version,
+    about = "The simulated vservo cell, paced in real time"
+)]
+struct Args {
+    /// iceoryx2 prefix of the process group.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Seed of the fabric and the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Control period of the world, Hz (match the controller's rate).
+    #[arg(long, default_value_t = 1000)]
+    rate_hz: u32,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Cycles without outputs before a drive's watchdog faults it.
+    #[arg(long, default_value_t = 100)]
+    watchdog_cycles: u32,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// `CLOCK_MONOTONIC` in nanoseconds.
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// What the render thread needs for one frame: a copy of the fabric and the pads.
+struct RenderJob {
+    cloth: Cloth,
+    pads: [PadPose; 2],
+    seq: u64,
+    stamp_ns: u64,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    if !(125..=4000).contains(&args.rate_hz) {
+        bail!("--rate-hz: {} is outside 125..=4000 Hz", args.rate_hz);
+    }
+    let handler: extern "C" fn(libc::c_int) = on_signal;
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+    }
+
+    let period_ns = 1_000_000_000 / u64::from(args.rate_hz);
+    let cfg = WorldConfig {
+        period_ns,
+        seed: args.seed,
+        watchdog_cycles: args.watchdog_cycles,
+        ..WorldConfig::default()
+    };
+    let mut world = World::new(cfg).context("building the simulated world")?;
+    let camera = Camera::new(CameraParams::default()).context("building the simulated camera")?;
+
+    let config = node::config(args.prefix.as_deref())?;
+    let n = node::create_node("vservo-sim-world", &config)?;
+    let outputs_service = node::open_pubsub::<BusOutputs>(&n, &SIM_BUS_OUTPUTS)?;
+    let inputs_service = node::open_pubsub::<BusInputs>(&n, &SIM_BUS_INPUTS)?;
+    let truth_service = node::open_pubsub::<SimTruth>(&n, &SIM_TRUTH)?;
+    let outputs_rx = node::subscriber(&outputs_service, &SIM_BUS_OUTPUTS, 1)?;
+    let inputs_tx = node::publisher(&inputs_service, &SIM_BUS_INPUTS)?;
+    let truth_tx = node::publisher(&truth_service, &SIM_TRUTH)?;
+
+    // Two fabric copies circulate between the stepping loop and the render thread, so a frame
+    // costs a copy into an existing buffer, never an allocation.
+    let (job_tx, job_rx) = mpsc::sync_channel::<RenderJob>(2);
+    let (free_tx, free_rx) = mpsc::sync_channel::<RenderJob>(2);
+    for _ in 0..2 {
+        let job = RenderJob {
+            cloth: world.contact().clone(),
+            pads: *world.pads(),
+            seq: 0,
+            stamp_ns: 0,
+        };
+        free_tx.send(job).context("seeding the render pool")?;
+    }
+    let prefix = args.prefix.clone();
+    let renderer = std::thread::Builder::new()
+        .name("render".into())
+        .spawn(move || render_loop(camera, prefix, job_rx, free_tx))
+        .context("starting the render thread")?;
+
+    let t0 = monotonic_ns();
+    let mut pacer = Pacer::new(Duration::from_nanos(period_ns));
+    let mut skipped_ns = 0u64;
+    let mut inputs = BusInputs::new(0, 0);
+    let mut dropped_frames = 0u64;
+    let mut truth_seq = 0u64;
+    let end_ns = args.duration.map(|d| (d * 1e9) as u64);
+    eprintln!(
+        "sim-world: running at {} Hz, seed {}",
+        args.rate_hz, args.seed
+    );
+
+    while !STOP.load(Ordering::Relaxed) && end_ns.is_none_or(|e| world.time_ns() + skipped_ns < e) {
+        let tick = pacer.wait();
+        skipped_ns += tick.skipped * period_ns;
+        let outputs = node::newest(&outputs_rx, 4)?;
+        world.step(outputs.as_ref());
+        let stamp_ns = t0 + world.time_ns() + skipped_ns;
+        world.sample(&mut inputs);
+        inputs.stamp_ns = stamp_ns;
+        node::publish(&inputs_tx, &inputs)?;
+
+        if let Some(tick) = world.take_camera_tick() {
+            match free_rx.try_recv() {
+                Ok(mut job) => {
+                    job.cloth.clone_from(world.contact());
+                    job.pads = *world.pads();
+                    job.seq = tick.seq;
+                    job.stamp_ns = stamp_ns;
+                    if job_tx.send(job).is_err() {
+                        bail!("the render thread stopped");
+                    }
+                }
+                Err(_) => dropped_frames += 1,
+            }
+        }
+        if world.cycle() % u64::from((args.rate_hz / 100).max(1)) == 0 {
+            truth_seq += 1;
+            let mut truth = SimTruth::new(truth_seq, stamp_ns);
+            for arm in hal::cell::ArmId::ALL {
+                let a = arm.index();
+                truth.flange_pose_base[a] = world.flange_pose_base(arm);
+                truth.pad_force_cell_n[a] = world.contact().pad_force_cell(a);
+            }
+            truth.max_height_m = world.contact().max_height_m();
+            node::publish(&truth_tx, &truth)?;
+        }
+    }
+    drop(job_tx);
+    let rendered = renderer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the render thread panicked"))??;
+    eprintln!(
+        "sim-world: stopped at {:.3} s simulated, {} overruns, {} periods skipped, {rendered} frames rendered, {dropped_frames} dropped",
+        world.time_ns() as f64 * 1e-9,
+        pacer.overruns(),
+        pacer.skipped()
+    );
+    drop(n);
+    Ok(())
+}
+
+/// Renders each job straight into a loaned frame sample and publishes it.
+fn render_loop(
+    mut camera: Camera,
+    prefix: Option<String>,
+    jobs: mpsc::Receiver<RenderJob>,
+    free: mpsc::SyncSender<RenderJob>,
+) -> anyhow::Result<u64> {
+    let config = node::config(prefix.as_deref())?;
+    let n = node::create_node("vservo-sim-camera", &config)?;
+    let service = node::open_frames(&n, &CAMERA_FRAME)?;
+    let (w, h) = (camera.params().width_px, camera.params().height_px);
+    let publisher = service
+        .publisher_builder()
+        .initial_max_slice_len(w * h)
+        .create()
+        .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
+    let mut rendered = 0u64;
+    while let Ok(job) = jobs.recv() {
+        let mut sample = publisher
+            .loan_slice_uninit(w * h)
+            .map_err(|e| anyhow::anyhow!("loaning a frame: {e:?}"))?;
+        *sample.user_header_mut() = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
+        // The renderer writes every pixel; zero-filling first costs one pass over the frame
+        // and keeps this free of unsafe code.
+        let mut sample = sample.write_from_fn(|_| 0u8);
+        camera.render(&job.cloth, &job.pads, job.seq, sample.payload_mut());
+        sample
+            .send()
+            .map_err(|e| anyhow::anyhow!("sending a frame: {e:?}"))?;
+        rendered += 1;
+        if free.send(job).is_err() {
+            break;
+        }
+    }
+    Ok(rendered)
+}
