@@ -6,14 +6,17 @@
 //!   (by `seq`), then publish its inputs. Cross-process and still deterministic.
 //! - [`SimBusServer::serve_tick`]: step the world once with whatever outputs are newest (or
 //!   none: the drives' watchdogs count the missed cycle) and publish; call it once per
-//!   [`crate::pacing::Pacer`] tick for real time.
+//!   [`crate::pacing::Pacer`] tick for real time, or let [`SimBusServer::run_realtime`] do so.
 
 use crate::contact::ContactModel;
+use crate::pacing::Pacer;
 use crate::world::World;
 use iceoryx2::port::update_connections::UpdateConnections;
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::node::{self, CycleError, OpenError, Publisher, Subscriber, Svc};
 use ipc_types::{SCHEMA_VERSION, services};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Samples drained per poll (the service keeps one).
 const MAX_DRAIN: usize = 8;
@@ -112,4 +115,47 @@ impl SimBusServer {
         world.sample(&mut self.inputs);
         node::publish(&self.publisher, &self.inputs)
     }
+
+    /// Runs `world` in real time until `stop` is set: one [`Self::serve_tick`] per control
+    /// period, paced to absolute wall-clock deadlines, then `after_step` (the camera hook:
+    /// poll [`World::take_camera_tick`], render, publish; it runs between steps, never inside
+    /// the controller's loop, and its time counts against the period).
+    ///
+    /// Deadlines missed because a step or the hook ran long are skipped, not caught up: the
+    /// world then lags wall time by `skipped` periods, reported in the result.
+    ///
+    /// # Errors
+    /// [`CycleError`] when receiving or publishing fails; the world stays as it was after the
+    /// last completed step.
+    pub fn run_realtime<C: ContactModel>(
+        &mut self,
+        world: &mut World<C>,
+        stop: &AtomicBool,
+        mut after_step: impl FnMut(&mut World<C>),
+    ) -> Result<RealTimeStats, CycleError> {
+        let mut pacer = Pacer::new(Duration::from_nanos(world.config().period_ns));
+        let mut ticks = 0;
+        while !stop.load(Ordering::Relaxed) {
+            pacer.wait();
+            self.serve_tick(world)?;
+            after_step(world);
+            ticks += 1;
+        }
+        Ok(RealTimeStats {
+            ticks,
+            overruns: pacer.overruns(),
+            skipped: pacer.skipped(),
+        })
+    }
+}
+
+/// What a [`SimBusServer::run_realtime`] run did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RealTimeStats {
+    /// World steps taken.
+    pub ticks: u64,
+    /// Deadlines that had passed when the loop came to wait for them.
+    pub overruns: u64,
+    /// Periods skipped (simulated time lags wall time by this many periods).
+    pub skipped: u64,
 }

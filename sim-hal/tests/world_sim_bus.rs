@@ -148,3 +148,60 @@ fn client_times_out_without_a_world() {
     assert_eq!(hal::Error::kind(&err), hal::ErrorKind::Timeout);
     assert_eq!(inputs, before);
 }
+
+#[test]
+fn real_time_world_serves_a_latest_mode_client() {
+    let p = prefix("rt");
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let server_prefix = p.clone();
+    let server = thread::spawn(move || {
+        let config = ipc_types::node::config(Some(&server_prefix)).expect("config");
+        let mut server = SimBusServer::open(&config, "world").expect("server");
+        let mut world = World::with_spring_contact(WorldConfig::default()).expect("world");
+        let mut frames = 0u64;
+        let stats = server
+            .run_realtime(&mut world, &flag, |w| {
+                if w.take_camera_tick().is_some() {
+                    frames += 1;
+                }
+            })
+            .expect("run");
+        (stats, frames, world)
+    });
+    let config = ipc_types::node::config(Some(&p)).expect("config");
+    // A wide budget: the point is freshness, not timing, on a shared machine.
+    let bus = SimBusClient::open(
+        &config,
+        "controller",
+        SyncMode::Latest,
+        Duration::from_secs(2),
+    )
+    .expect("client");
+    let mut cell = Cell::new(bus);
+    let mut last = 0;
+    for k in 0..200u64 {
+        if k == 1 {
+            cell.arm(ArmId::A)
+                .request_power(PowerRequest::Enable)
+                .expect("stage");
+        }
+        cell.exchange(k)
+            .expect("fresh inputs from the real-time world");
+        let stamp = cell.inputs().stamp_ns;
+        assert!(
+            stamp > last,
+            "stamps strictly increase: {stamp} after {last}"
+        );
+        last = stamp;
+    }
+    assert_eq!(
+        cell.arm(ArmId::A).feedback().expect("fb").state,
+        ipc_types::DriveState::Enabled
+    );
+    stop.store(true, Ordering::Relaxed);
+    let (stats, frames, world) = server.join().expect("server thread");
+    assert!(stats.ticks >= 200, "{stats:?}");
+    // The camera clock follows simulated time, whatever the pacing achieved.
+    assert_eq!(frames, world.time_ns() * 60 / 1_000_000_000 + 1);
+}
