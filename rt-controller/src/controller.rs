@@ -154,6 +154,7 @@ pub struct Controller {
     consecutive_hal_errors: u32,
     correction_image_ns: Option<u64>,
     correction_seq: u64,
+    corrections_received: u64,
     corrections_rejected: u64,
     feature_stamp_ns: Option<u64>,
     feature_px: [[f64; 2]; NUM_ARMS],
@@ -212,6 +213,7 @@ impl Controller {
             consecutive_hal_errors: 0,
             correction_image_ns: None,
             correction_seq: 0,
+            corrections_received: 0,
             corrections_rejected: 0,
             feature_stamp_ns: None,
             feature_px: [[0.0; 2]; NUM_ARMS],
@@ -594,6 +596,7 @@ impl Controller {
 
         // Newest inputs of the laws.
         if let Some(c) = &inputs.correction {
+            self.corrections_received += 1;
             bits |= self.accept_correction(c);
         }
         if let Some(f) = &inputs.features {
@@ -891,5 +894,6 @@ impl Controller {
             None => u64::MAX,
         };
         s.correction_seq = self.correction_seq;
+        s.corrections_received = self.corrections_received;
     }
 }

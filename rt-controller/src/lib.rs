@@ -24,6 +24,7 @@ pub mod controller;
 pub mod hal_io;
 pub mod history;
 pub mod ipc;
+pub mod ipc_io;
 pub mod kinematics;
 pub mod laws;
 pub mod runner;

@@ -153,16 +153,17 @@ pub struct LoopStats {
     pub compute: Histogram,
 }
 
-/// Hooks a run calls every cycle (tests inject corrections here; the binary does nothing).
-pub trait CycleHook {
+/// Hooks a run calls every cycle, with a look at the cell (tests inject oracle corrections
+/// from a simulator's ground truth here; the binary does nothing).
+pub trait CycleHook<K> {
     /// Before the step: may change `inputs`.
-    fn before_step(&mut self, _cycle: u64, _now_ns: u64, _inputs: &mut CycleInputs) {}
+    fn before_step(&mut self, _cycle: u64, _now_ns: u64, _cell: &K, _inputs: &mut CycleInputs) {}
 }
 
 /// No hook.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NoHook;
-impl CycleHook for NoHook {}
+impl<K> CycleHook<K> for NoHook {}
 
 /// Everything the loop needs, owned for the run.
 #[derive(Debug)]
@@ -176,7 +177,7 @@ pub struct Runner<C, K, M, H = NoHook> {
     inputs: CycleInputs,
 }
 
-impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook> Runner<C, K, M, H> {
+impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
     pub fn new(controller: Controller, clock: C, cell: K, messages: M, hook: H) -> Self {
         Self {
             controller,
@@ -236,7 +237,7 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook> Runner<C, K, M, H> {
         self.messages
             .receive(&mut self.inputs, &mut self.controller);
         self.hook
-            .before_step(self.stats.cycles, now_ns, &mut self.inputs);
+            .before_step(self.stats.cycles, now_ns, &self.cell, &mut self.inputs);
         self.stats.cycles += 1;
         let out = self.controller.step(&self.inputs, now_ns);
         self.cell.write(out);

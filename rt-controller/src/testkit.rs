@@ -149,8 +149,8 @@ impl PerfectCorrections {
     }
 }
 
-impl CycleHook for PerfectCorrections {
-    fn before_step(&mut self, cycle: u64, now_ns: u64, inputs: &mut CycleInputs) {
+impl<K> CycleHook<K> for PerfectCorrections {
+    fn before_step(&mut self, cycle: u64, now_ns: u64, _cell: &K, inputs: &mut CycleInputs) {
         // The truth at this cycle's sample time is what the controller's feedback says.
         let slot = self.n % TRUTH;
         for a in 0..NUM_ARMS {
