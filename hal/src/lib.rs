@@ -150,6 +150,19 @@ pub trait DriveGroup {
     fn feedback(&mut self) -> Result<JointFeedback, Self::Error>;
 }
 
+impl<T: DriveGroup + ?Sized> DriveGroup for &mut T {
+    type Error = T::Error;
+    fn command_velocity(&mut self, qd_rad_s: &[f64; NUM_JOINTS]) -> Result<(), Self::Error> {
+        T::command_velocity(self, qd_rad_s)
+    }
+    fn request_power(&mut self, request: PowerRequest) -> Result<(), Self::Error> {
+        T::request_power(self, request)
+    }
+    fn feedback(&mut self) -> Result<JointFeedback, Self::Error> {
+        T::feedback(self)
+    }
+}
+
 /// A force/torque reading, bias removed, in the sensor frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FtReading {
@@ -176,6 +189,16 @@ pub trait ForceTorqueSensor {
     fn tare(&mut self) -> Result<(), Self::Error>;
 }
 
+impl<T: ForceTorqueSensor + ?Sized> ForceTorqueSensor for &mut T {
+    type Error = T::Error;
+    fn reading(&mut self) -> Result<FtReading, Self::Error> {
+        T::reading(self)
+    }
+    fn tare(&mut self) -> Result<(), Self::Error> {
+        T::tare(self)
+    }
+}
+
 /// Metadata of a captured frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameMeta {
@@ -197,4 +220,11 @@ pub trait Camera {
     /// # Errors
     /// [`ErrorKind::InvalidInput`] when `buf` is smaller than a frame.
     fn try_frame(&mut self, buf: &mut [u8]) -> Result<Option<FrameMeta>, Self::Error>;
+}
+
+impl<T: Camera + ?Sized> Camera for &mut T {
+    type Error = T::Error;
+    fn try_frame(&mut self, buf: &mut [u8]) -> Result<Option<FrameMeta>, Self::Error> {
+        T::try_frame(self, buf)
+    }
 }
