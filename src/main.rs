@@ -21,6 +21,8 @@ struct Cli {
 enum Command {
     /// The main job: run the real processes together (see `vservo demo --help`).
     Demo(cli::demo::Args),
+    /// Training data per the paper's Algorithm 1, from the simulated cell.
+    Collect(cli::collect::Args),
     /// Latency benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -39,6 +41,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Demo(args) => cli::demo::run(args),
+        Command::Collect(args) => cli::collect::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }

@@ -45,7 +45,9 @@
 //! assert_eq!(cell.arm(ArmId::A).feedback().expect("fed").state, ipc_types::DriveState::Enabled);
 //! ```
 
+pub mod camera;
 pub mod cloth;
+pub mod collect;
 pub mod contact;
 pub mod drive;
 pub mod ft;

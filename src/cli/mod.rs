@@ -1,2 +1,3 @@
 pub mod bench_ipc;
+pub mod collect;
 pub mod demo;

@@ -1,0 +1,675 @@
+//! Training data per the paper's Algorithm 1, from the simulated cloth and camera.
+//!
+//! # Procedure
+//! One *episode* is one pass of Algorithm 1's outer loop:
+//! 1. a flat cloth (fresh, seeded per episode); both pads press down at a random pose `r_0`
+//!    each, uniform in the task space (±5 mm in x and y, ±5 deg about z around
+//!    [`crate::PAD_A_REF_CELL_M`] / [`crate::PAD_B_REF_CELL_M`]), settle, capture `I_0`;
+//! 2. `moves_per_press` times: move both pads (smoothly, at once) to new random poses `r_j` in the
+//!    task space, settle, capture `I_j`, and form the pair (target `I_j`, current `I_{j-1}`,
+//!    label `r_j - r_{j-1}` per arm);
+//! 3. back to `r_0`, lift. The return's leftover wrinkle height is recorded in the summary; the
+//!    next episode starts from a fresh flat cloth, so that every episode depends on its index
+//!    alone and the data do not depend on the thread count.
+//!
+//! The pads move kinematically; arms are not simulated here. A pose is the pad's pose in the
+//! cell frame, `[x, y, z, rx, ry, rz]` (m, rad), with z = rx = ry = 0 while pressing; a label
+//! is the difference of two such poses, so only x, y and rz are non-zero.
+//!
+//! # Output (`DIR`)
+//! - `labels.json`: `{"meta": {...}, "pairs": [...]}`; each pair has `index`, `episode`, `step`,
+//!   `pose_current`, `pose_target` (2 x 6 each, arm A then B), `wrench_current`, `wrench_target`
+//!   (2 x 6: `[fx, fy, fz, tx, ty, tz]`, N and N m, what cloth and table exert on the pad, cell
+//!   frame, at the pad's contact centre; tx = ty = 0), `label` (2 x 6, `pose_target -
+//!   pose_current`), `max_height_current_m`, `max_height_target_m`.
+//! - `target.u8`, `current.u8`: the images, `pairs` records of `side * side` bytes each (row-major
+//!   Mono8, `side` = 128 by default), record `i` belonging to pair `i`. Each is the centred
+//!   square crop of the 640 x 480 render, box-downsampled, with the ROI mask applied (masked
+//!   pixels are 0).
+//! - `roi_mask.u8`: the mask at `side * side` (255 = kept, 0 = masked): the paper's fixed mask,
+//!   covering both end-effectors anywhere in the task space and the lower band.
+//! - `gallery/`: `flat.png`, `compressed.png`, `stretched.png`, `roi_mask.png` at 640 x 480.
+//! - `README.md`: this format, for whoever opens the folder.
+//!
+//! From Python, one standard-library call per file:
+//! `json.load(open("labels.json"))`, `open("target.u8", "rb").read()`.
+
+use crate::camera::{Camera, CameraParams, TASK_HALF_WIDTH_M};
+use crate::cloth::{Cloth, ClothParams, PadPose};
+use crate::{PAD_A_REF_CELL_M, PAD_B_REF_CELL_M};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+/// Half-width of the task space about z, rad (5 deg).
+pub const TASK_HALF_ANGLE_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+/// Format tag written into `labels.json`.
+pub const FORMAT: &str = "vservo-collect-v1";
+/// Height of a lifted pad, m.
+const LIFT_M: f64 = 0.03;
+
+/// What to collect and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CollectConfig {
+    /// Pairs to write.
+    pub pairs: usize,
+    /// Master seed; episode `e` draws everything from `(seed, e)`.
+    pub seed: u64,
+    /// Worker threads (at least 1); the output does not depend on it.
+    pub threads: usize,
+    /// Side of the stored images, px.
+    pub image_side_px: usize,
+    /// Random moves per press (the paper's `max_step_2 - 1` = 4 pairs per press).
+    pub moves_per_press: usize,
+    /// Simulated control period, s.
+    pub control_dt_s: f64,
+    /// Settling after pressing down, s.
+    pub press_settle_s: f64,
+    /// Duration of one move, s.
+    pub move_s: f64,
+    /// Settling after a move, before the capture, s.
+    pub settle_s: f64,
+    /// The cloth.
+    pub cloth: ClothParams,
+    /// The camera.
+    pub camera: CameraParams,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        Self {
+            pairs: 200,
+            seed: 1,
+            threads: 2,
+            image_side_px: 128,
+            moves_per_press: 4,
+            control_dt_s: 0.001,
+            press_settle_s: 0.15,
+            move_s: 0.4,
+            settle_s: 0.3,
+            cloth: ClothParams::default(),
+            camera: CameraParams::default(),
+        }
+    }
+}
+
+/// Why a collection failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    /// A file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A PNG could not be encoded.
+    #[error("cannot encode {path}: {source}")]
+    Png {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: png::EncodingError,
+    },
+    /// A configuration value is out of range.
+    #[error("collect config `{field}` = {value} is outside {accepted}")]
+    Config {
+        /// The field of [`CollectConfig`].
+        field: &'static str,
+        /// The value given.
+        value: f64,
+        /// The accepted range.
+        accepted: &'static str,
+    },
+    /// The cloth parameters are invalid.
+    #[error(transparent)]
+    Cloth(#[from] crate::cloth::ClothParamError),
+    /// The camera parameters are invalid.
+    #[error(transparent)]
+    Camera(#[from] crate::camera::CameraParamError),
+    /// A worker thread panicked.
+    #[error("a collection worker thread panicked")]
+    Worker,
+}
+
+/// One capture: what Algorithm 1's `capture_data()` returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capture {
+    /// ROI-masked, downsampled image.
+    pub image: Vec<u8>,
+    /// Pad poses `[x, y, z, rx, ry, rz]`, cell frame, m and rad (A, B).
+    pub pose: [[f64; 6]; 2],
+    /// Wrench on each pad `[fx, fy, fz, tx, ty, tz]`, cell frame, N and N m (A, B).
+    pub wrench: [[f64; 6]; 2],
+    /// Highest point of the cloth, m.
+    pub max_height_m: f64,
+}
+
+/// The captures of one episode and its diagnostics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Episode index.
+    pub index: usize,
+    /// `moves_per_press + 1` captures, `I_0` first.
+    pub captures: Vec<Capture>,
+    /// Highest point of the cloth after the pads went back to `r_0`, m.
+    pub returned_max_height_m: f64,
+    /// Simulated time of the episode, s.
+    pub simulated_s: f64,
+}
+
+/// Statistics of a finished collection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Pairs written.
+    pub pairs: usize,
+    /// Episodes simulated.
+    pub episodes: usize,
+    /// Simulated time, s.
+    pub simulated_s: f64,
+    /// Largest leftover height after returning to `r_0`, over all episodes, m.
+    pub worst_returned_height_m: f64,
+    /// Mean height of the target images' cloth, m.
+    pub mean_max_height_m: f64,
+}
+
+fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// Offsets `(dx, dy, drz)` from the reference, per arm.
+type Offsets = [[f64; 3]; 2];
+
+fn pad_poses(o: &Offsets, pressing: bool) -> [PadPose; 2] {
+    let refs = [PAD_A_REF_CELL_M, PAD_B_REF_CELL_M];
+    [0, 1].map(|i| {
+        let xy = [refs[i][0] + o[i][0], refs[i][1] + o[i][1]];
+        if pressing {
+            PadPose::pressing_at(xy, o[i][2])
+        } else {
+            PadPose::lifted_at(xy, o[i][2], LIFT_M)
+        }
+    })
+}
+
+/// One simulated cell for collecting: cloth, camera and scratch buffers.
+#[derive(Debug)]
+pub struct Collector {
+    cfg: CollectConfig,
+    cloth: Cloth,
+    camera: Camera,
+    frame: Vec<u8>,
+    mask_full: Vec<u8>,
+    mask_small: Vec<u8>,
+    /// Control periods simulated so far (an integer, so that sums do not depend on order).
+    steps: u64,
+}
+
+impl Collector {
+    /// A collector for `cfg`.
+    ///
+    /// # Errors
+    /// When the cloth or camera parameters are invalid.
+    pub fn new(cfg: CollectConfig) -> Result<Self, CollectError> {
+        let camera = Camera::new(cfg.camera.clone())?;
+        let cloth = Cloth::new(cfg.cloth.clone(), 0)?;
+        let n = camera.pixel_count();
+        let side = cfg.image_side_px;
+        if side == 0 || side > cfg.camera.width_px.min(cfg.camera.height_px) {
+            return Err(CollectError::Config {
+                field: "image_side_px",
+                value: side as f64,
+                accepted: "1..=min(width_px, height_px)",
+            });
+        }
+        let mut mask_full = vec![0u8; n];
+        camera.roi_mask_task_space(&mut mask_full);
+        let mut mask_small = vec![0u8; side * side];
+        camera.downsample_square(&mask_full, side, true, &mut mask_small);
+        Ok(Self {
+            frame: vec![0u8; n],
+            mask_full,
+            mask_small,
+            cloth,
+            camera,
+            cfg,
+            steps: 0,
+        })
+    }
+
+    /// The fixed ROI mask at full size (255 = kept).
+    pub fn roi_mask_full(&self) -> &[u8] {
+        &self.mask_full
+    }
+
+    /// The fixed ROI mask at the stored size (255 = kept).
+    pub fn roi_mask_small(&self) -> &[u8] {
+        &self.mask_small
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// The cloth.
+    pub fn cloth(&self) -> &Cloth {
+        &self.cloth
+    }
+
+    /// The last full-size frame rendered.
+    pub fn last_frame(&self) -> &[u8] {
+        &self.frame
+    }
+
+    fn hold(&mut self, o: &Offsets, pressing: bool, seconds: f64) {
+        let pads = pad_poses(o, pressing);
+        let n = (seconds / self.cfg.control_dt_s).round() as usize;
+        for _ in 0..n {
+            self.cloth.step(self.cfg.control_dt_s, &pads);
+        }
+        self.steps += n as u64;
+    }
+
+    /// Moves the pads from `from` to `to` along a smoothstep in `move_s`, then settles.
+    fn move_pads(&mut self, from: &Offsets, to: &Offsets, settle_s: f64) {
+        let n = (self.cfg.move_s / self.cfg.control_dt_s).round().max(1.0) as usize;
+        for k in 1..=n {
+            let t = k as f64 / n as f64;
+            let s = t * t * (3.0 - 2.0 * t);
+            let o = [0, 1].map(|i| [0, 1, 2].map(|a| from[i][a] + s * (to[i][a] - from[i][a])));
+            self.cloth.step(self.cfg.control_dt_s, &pad_poses(&o, true));
+        }
+        self.steps += n as u64;
+        self.hold(to, true, settle_s);
+    }
+
+    /// Renders the current state at full size into [`Collector::last_frame`].
+    pub fn render(&mut self, o: &Offsets, pressing: bool, frame_index: u64) {
+        let pads = pad_poses(o, pressing);
+        self.camera
+            .render(&self.cloth, &pads, frame_index, &mut self.frame);
+    }
+
+    fn capture(&mut self, o: &Offsets, frame_index: u64) -> Capture {
+        self.render(o, true, frame_index);
+        for (p, &m) in self.frame.iter_mut().zip(&self.mask_full) {
+            if m == 0 {
+                *p = 0;
+            }
+        }
+        let side = self.cfg.image_side_px;
+        let mut image = vec![0u8; side * side];
+        self.camera
+            .downsample_square(&self.frame, side, false, &mut image);
+        // Box filtering blurs the mask edge; the stored mask is the conservative one.
+        for (p, &m) in image.iter_mut().zip(&self.mask_small) {
+            if m == 0 {
+                *p = 0;
+            }
+        }
+        let refs = [PAD_A_REF_CELL_M, PAD_B_REF_CELL_M];
+        let pose = [0, 1].map(|i| {
+            [
+                refs[i][0] + o[i][0],
+                refs[i][1] + o[i][1],
+                0.0,
+                0.0,
+                0.0,
+                o[i][2],
+            ]
+        });
+        let wrench = [0, 1].map(|i| {
+            let f = self.cloth.pad_force_cell(i);
+            [f[0], f[1], f[2], 0.0, 0.0, self.cloth.pad_torque_z_nm(i)]
+        });
+        Capture {
+            image,
+            pose,
+            wrench,
+            max_height_m: self.cloth.max_height_m(),
+        }
+    }
+
+    /// Runs episode `index` of Algorithm 1's outer loop (see the module docs).
+    ///
+    /// # Errors
+    /// When the cloth parameters are invalid.
+    pub fn episode(&mut self, index: usize) -> Result<Episode, CollectError> {
+        let key = splitmix64(self.cfg.seed ^ splitmix64(index as u64 + 1));
+        let mut rng = ChaCha8Rng::seed_from_u64(key);
+        self.cloth = Cloth::new(self.cfg.cloth.clone(), splitmix64(key))?;
+        let draw = |rng: &mut ChaCha8Rng| -> Offsets {
+            [0, 1].map(|_| {
+                [
+                    rng.random_range(-TASK_HALF_WIDTH_M..=TASK_HALF_WIDTH_M),
+                    rng.random_range(-TASK_HALF_WIDTH_M..=TASK_HALF_WIDTH_M),
+                    rng.random_range(-TASK_HALF_ANGLE_RAD..=TASK_HALF_ANGLE_RAD),
+                ]
+            })
+        };
+        let start = self.steps;
+        let r0 = draw(&mut rng);
+        // Press down at r_0: lifted there first, so the cloth is flat when the pads touch.
+        self.hold(&r0, false, 0.01);
+        self.hold(&r0, true, self.cfg.press_settle_s);
+        let frame_base = index as u64 * 64;
+        let mut captures = Vec::with_capacity(self.cfg.moves_per_press + 1);
+        captures.push(self.capture(&r0, frame_base));
+        let mut last = r0;
+        for j in 1..=self.cfg.moves_per_press {
+            let next = draw(&mut rng);
+            self.move_pads(&last, &next, self.cfg.settle_s);
+            captures.push(self.capture(&next, frame_base + j as u64));
+            last = next;
+        }
+        self.move_pads(&last, &r0, self.cfg.settle_s);
+        let returned_max_height_m = self.cloth.max_height_m();
+        self.hold(&r0, false, 0.01);
+        Ok(Episode {
+            index,
+            captures,
+            returned_max_height_m,
+            simulated_s: (self.steps - start) as f64 * self.cfg.control_dt_s,
+        })
+    }
+
+    /// Simulated time so far, s.
+    pub fn simulated_s(&self) -> f64 {
+        self.steps as f64 * self.cfg.control_dt_s
+    }
+}
+
+/// A 640 x 480 (camera size) scene for the gallery: the pads at `o`, after settling.
+fn gallery_frame(c: &mut Collector, o: &Offsets, frame: u64) -> Vec<u8> {
+    c.cloth.reset_flat();
+    c.hold(&[[0.0; 3]; 2], false, 0.01);
+    c.hold(&[[0.0; 3]; 2], true, c.cfg.press_settle_s);
+    c.move_pads(&[[0.0; 3]; 2], o, 0.5);
+    c.render(o, true, frame);
+    c.frame.clone()
+}
+
+/// Writes an 8-bit greyscale PNG.
+///
+/// # Errors
+/// When the file cannot be created or encoded.
+pub fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    data: &[u8],
+) -> Result<(), CollectError> {
+    let io = |source| CollectError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let pngerr = |source| CollectError::Png {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(io)?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header().map_err(pngerr)?;
+    writer
+        .write_image_data(&data[..width * height])
+        .map_err(pngerr)?;
+    writer.finish().map_err(pngerr)
+}
+
+/// Writes the gallery into `dir` (created if missing): flat, compressed (both pads 5 mm
+/// inward, wrinkled), stretched (both 5 mm outward) and the ROI mask, 640 x 480 each.
+///
+/// # Errors
+/// When a file cannot be written or the parameters are invalid.
+pub fn write_gallery(cfg: &CollectConfig, dir: &Path) -> Result<(), CollectError> {
+    std::fs::create_dir_all(dir).map_err(|source| CollectError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut c = Collector::new(cfg.clone())?;
+    c.cloth = Cloth::new(cfg.cloth.clone(), splitmix64(cfg.seed))?;
+    let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
+    let d = TASK_HALF_WIDTH_M;
+    let scenes: [(&str, Offsets); 3] = [
+        ("flat.png", [[0.0; 3]; 2]),
+        ("compressed.png", [[d, 0.0, 0.0], [-d, 0.0, 0.0]]),
+        ("stretched.png", [[-d, 0.0, 0.0], [d, 0.0, 0.0]]),
+    ];
+    for (k, (name, o)) in scenes.iter().enumerate() {
+        let img = gallery_frame(&mut c, o, k as u64);
+        write_png(&dir.join(name), w, h, &img)?;
+    }
+    write_png(&dir.join("roi_mask.png"), w, h, c.roi_mask_full())
+}
+
+fn json_f64(s: &mut String, v: f64) {
+    if v.is_finite() {
+        let _ = write!(s, "{v:?}");
+    } else {
+        s.push_str("null");
+    }
+}
+
+fn json_rows(s: &mut String, rows: &[[f64; 6]; 2]) {
+    s.push('[');
+    for (i, r) in rows.iter().enumerate() {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push('[');
+        for (k, &v) in r.iter().enumerate() {
+            if k > 0 {
+                s.push(',');
+            }
+            json_f64(s, v);
+        }
+        s.push(']');
+    }
+    s.push(']');
+}
+
+const README: &str = include_str!("collect/README.md");
+
+/// Runs the whole collection into `out_dir`: episodes spread over `cfg.threads` threads,
+/// `progress(pairs_done)` called from the calling thread as pairs are written, then the
+/// gallery. See the module docs for the format.
+///
+/// # Errors
+/// When a file cannot be written, a parameter is invalid, or a worker panicked.
+pub fn collect(
+    cfg: &CollectConfig,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Summary, CollectError> {
+    if cfg.moves_per_press == 0 {
+        return Err(CollectError::Config {
+            field: "moves_per_press",
+            value: 0.0,
+            accepted: ">= 1",
+        });
+    }
+    if !(cfg.control_dt_s > 0.0 && cfg.control_dt_s.is_finite()) {
+        return Err(CollectError::Config {
+            field: "control_dt_s",
+            value: cfg.control_dt_s,
+            accepted: "> 0",
+        });
+    }
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| CollectError::Io { path, source }
+    };
+    std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+    let probe = Collector::new(cfg.clone())?;
+    let side = cfg.image_side_px;
+    let episodes = cfg.pairs.div_ceil(cfg.moves_per_press);
+    let threads = cfg.threads.clamp(1, episodes.max(1));
+
+    let target_path = out_dir.join("target.u8");
+    let current_path = out_dir.join("current.u8");
+    let create = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
+        Ok(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(io(p))?,
+        ))
+    };
+    let mut target_file = create(&target_path)?;
+    let mut current_file = create(&current_path)?;
+
+    let mut pairs_json = String::new();
+    let mut written = 0usize;
+    let mut worst_return = 0.0f64;
+    let mut height_sum = 0.0;
+    let mut simulated_s = 0.0;
+    let (tx, rx) = mpsc::channel::<Result<Episode, CollectError>>();
+    std::thread::scope(|scope| -> Result<(), CollectError> {
+        for t in 0..threads {
+            let tx = tx.clone();
+            let cfg = cfg.clone();
+            scope.spawn(move || {
+                let mut c = match Collector::new(cfg) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut e = t;
+                while e < episodes {
+                    if tx.send(c.episode(e)).is_err() {
+                        return;
+                    }
+                    e += threads;
+                }
+            });
+        }
+        drop(tx);
+        // Episodes arrive out of order; write them in index order so the files do not depend
+        // on scheduling.
+        let mut pending: std::collections::BTreeMap<usize, Episode> =
+            std::collections::BTreeMap::new();
+        let mut next = 0usize;
+        for msg in rx.iter() {
+            let ep = msg?;
+            pending.insert(ep.index, ep);
+            while let Some(ep) = pending.remove(&next) {
+                worst_return = worst_return.max(ep.returned_max_height_m);
+                // Summed in index order, so the total does not depend on scheduling either.
+                simulated_s += ep.simulated_s;
+                for j in 1..ep.captures.len() {
+                    if written == cfg.pairs {
+                        break;
+                    }
+                    let (cur, tgt) = (&ep.captures[j - 1], &ep.captures[j]);
+                    target_file
+                        .write_all(&tgt.image)
+                        .map_err(io(&target_path))?;
+                    current_file
+                        .write_all(&cur.image)
+                        .map_err(io(&current_path))?;
+                    let label: [[f64; 6]; 2] =
+                        [0, 1].map(|i| [0, 1, 2, 3, 4, 5].map(|k| tgt.pose[i][k] - cur.pose[i][k]));
+                    height_sum += tgt.max_height_m;
+                    if written > 0 {
+                        pairs_json.push_str(",\n");
+                    }
+                    let _ = write!(
+                        pairs_json,
+                        "{{\"index\":{written},\"episode\":{},\"step\":{j},",
+                        ep.index
+                    );
+                    for (name, rows) in [
+                        ("pose_current", &cur.pose),
+                        ("pose_target", &tgt.pose),
+                        ("wrench_current", &cur.wrench),
+                        ("wrench_target", &tgt.wrench),
+                        ("label", &label),
+                    ] {
+                        let _ = write!(pairs_json, "\"{name}\":");
+                        json_rows(&mut pairs_json, rows);
+                        pairs_json.push(',');
+                    }
+                    pairs_json.push_str("\"max_height_current_m\":");
+                    json_f64(&mut pairs_json, cur.max_height_m);
+                    pairs_json.push_str(",\"max_height_target_m\":");
+                    json_f64(&mut pairs_json, tgt.max_height_m);
+                    pairs_json.push('}');
+                    written += 1;
+                }
+                progress(written);
+                next += 1;
+            }
+        }
+        Ok(())
+    })?;
+    if next_missing(written, cfg.pairs) {
+        return Err(CollectError::Worker);
+    }
+    target_file.flush().map_err(io(&target_path))?;
+    current_file.flush().map_err(io(&current_path))?;
+
+    let mask_path = out_dir.join("roi_mask.u8");
+    std::fs::write(&mask_path, probe.roi_mask_small()).map_err(io(&mask_path))?;
+
+    let mut json = String::new();
+    let _ = write!(
+        json,
+        "{{\"meta\":{{\"format\":\"{FORMAT}\",\"pairs\":{written},\"episodes\":{episodes},\"seed\":{},\
+         \"image_side_px\":{side},\"image_bytes\":{},\"images\":{{\"target\":\"target.u8\",\"current\":\"current.u8\",\
+         \"roi_mask\":\"roi_mask.u8\"}},\"render_width_px\":{},\"render_height_px\":{},\"crop_px\":{},\
+         \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each pad in the cell frame, arm A then B\",\
+         \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each pad, cell frame, at the pad centre\",\
+         \"label\":\"pose_target - pose_current per arm\",\"task_half_width_m\":",
+        cfg.seed,
+        side * side,
+        cfg.camera.width_px,
+        cfg.camera.height_px,
+        cfg.camera.width_px.min(cfg.camera.height_px),
+    );
+    json_f64(&mut json, TASK_HALF_WIDTH_M);
+    json.push_str(",\"task_half_angle_rad\":");
+    json_f64(&mut json, TASK_HALF_ANGLE_RAD);
+    json.push_str(",\"pad_ref_cell_m\":[");
+    json_f64(&mut json, PAD_A_REF_CELL_M[0]);
+    json.push(',');
+    json_f64(&mut json, PAD_A_REF_CELL_M[1]);
+    json.push(',');
+    json_f64(&mut json, PAD_B_REF_CELL_M[0]);
+    json.push(',');
+    json_f64(&mut json, PAD_B_REF_CELL_M[1]);
+    json.push_str("],\"simulated_s\":");
+    json_f64(&mut json, simulated_s);
+    json.push_str("},\n\"pairs\":[\n");
+    json.push_str(&pairs_json);
+    json.push_str("\n]}\n");
+    let labels_path = out_dir.join("labels.json");
+    std::fs::write(&labels_path, json).map_err(io(&labels_path))?;
+    let readme_path = out_dir.join("README.md");
+    std::fs::write(&readme_path, README).map_err(io(&readme_path))?;
+
+    write_gallery(cfg, &out_dir.join("gallery"))?;
+    Ok(Summary {
+        pairs: written,
+        episodes,
+        simulated_s,
+        worst_returned_height_m: worst_return,
+        mean_max_height_m: if written > 0 {
+            height_sum / written as f64
+        } else {
+            0.0
+        },
+    })
+}
+
+fn next_missing(written: usize, wanted: usize) -> bool {
+    written < wanted
+}

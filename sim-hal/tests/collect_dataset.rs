@@ -1,0 +1,62 @@
+//! `collect` writes a dataset whose bytes do not depend on the thread count, in the documented
+//! layout.
+
+use sim_hal::collect::{CollectConfig, collect};
+use std::path::PathBuf;
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn collect_is_deterministic_across_thread_counts_and_documented() {
+    let base = CollectConfig {
+        pairs: 6,
+        seed: 11,
+        ..CollectConfig::default()
+    };
+    let mut runs = Vec::new();
+    for threads in [1, 2] {
+        let dir = out_dir(&format!("collect_threads_{threads}"));
+        let cfg = CollectConfig {
+            threads,
+            ..base.clone()
+        };
+        let mut seen = Vec::new();
+        let summary = collect(&cfg, &dir, &mut |n| seen.push(n)).expect("collect");
+        assert_eq!(summary.pairs, 6);
+        assert_eq!(summary.episodes, 2);
+        assert_eq!(seen.last(), Some(&6));
+        runs.push(dir);
+    }
+    let side = 128;
+    for file in ["target.u8", "current.u8", "roi_mask.u8", "labels.json"] {
+        let a = std::fs::read(runs[0].join(file)).expect("read");
+        let b = std::fs::read(runs[1].join(file)).expect("read");
+        assert!(a == b, "{file} differs between 1 and 2 threads");
+        match file {
+            "target.u8" | "current.u8" => assert_eq!(a.len(), 6 * side * side),
+            "roi_mask.u8" => assert_eq!(a.len(), side * side),
+            _ => {}
+        }
+    }
+    let labels = std::fs::read_to_string(runs[0].join("labels.json")).expect("labels");
+    assert!(labels.contains("\"format\":\"vservo-collect-v1\""));
+    assert_eq!(labels.matches("\"index\":").count(), 6);
+    for png in [
+        "flat.png",
+        "compressed.png",
+        "stretched.png",
+        "roi_mask.png",
+    ] {
+        let meta = std::fs::metadata(runs[0].join("gallery").join(png)).expect("gallery file");
+        assert!(meta.len() > 1000, "{png} is only {} bytes", meta.len());
+    }
+    assert!(runs[0].join("README.md").exists());
+    // The current image of pair 1 is the target image of pair 0 (same episode, consecutive).
+    let t = std::fs::read(runs[0].join("target.u8")).expect("read");
+    let c = std::fs::read(runs[0].join("current.u8")).expect("read");
+    assert_eq!(t[..side * side], c[side * side..2 * side * side]);
+}
