@@ -1,12 +1,14 @@
 //! The vservo perception process: Multimodal DEFINET inference on camera frames.
 //!
 //! - [`spec`]: the model contract that travels inside each ONNX file (units, normalisation, sizes).
-//! - [`preprocess`]: camera frame -> model input (crop, area resize, ROI mask, normalisation),
+//! - [`preprocess`]: camera frame -> model input (crop, box downsampling, ROI mask, normalisation),
 //!   allocation-free per frame.
 //! - [`model`]: the tract-onnx runner. Loads `encoder.onnx`/`head.onnx` (and `full.onnx`), checks them
 //!   against the contract at start-up, caches the target's pooled features and runs one encoder and one
 //!   head per frame; a non-finite output is returned as invalid, a frame of the wrong size is rejected.
 //! - [`cli_infer`]: `perception infer`, one inference from PNG files, printed as JSON.
+//! - [`cell`]: the cell calibration between the arms' frames and the table frame the network was
+//!   trained in.
 //! - `ipc`: the process's iceoryx2 side.
 //!
 //! # Features
@@ -28,8 +30,12 @@
 //! # Ok::<(), perception::model::ModelError>(())
 //! ```
 
+pub mod cell;
 pub mod cli_infer;
 pub mod ipc;
 pub mod model;
 pub mod preprocess;
 pub mod spec;
+
+/// Whether this build has the `multithread` feature (tract runs on more than one thread).
+pub const MULTITHREAD: bool = cfg!(feature = "multithread");

@@ -1,9 +1,20 @@
 //! `perception`: the CNN inference process.
+//!
+//! `perception run` subscribes to camera frames and robot state, matches each frame to the
+//! robot state nearest its capture stamp, runs Multimodal DEFINET on it and publishes a
+//! `PoseCorrection` stamped with the frame's sequence and capture time. Without `--model` it
+//! publishes invalid corrections only (perception alive, nothing to servo on). Target capture
+//! is an operator command: the newest frame becomes the target and its features are cached.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use ipc_types::{CommandKind, CommandReply, Encoding, PoseCorrection, RejectReason, RobotState};
+use perception::cell::CellCalibration;
 use perception::ipc::PerceptionIpc;
+use perception::model::{Definet, LoadOptions};
+use perception::preprocess::Frame;
+use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -22,10 +33,18 @@ struct Cli {
 enum Command {
     /// Serve: frames and robot state in, pose corrections out.
     Run(RunArgs),
+    /// One inference from PNG files, printed as JSON.
+    Infer(perception::cli_infer::Args),
 }
 
 #[derive(Debug, clap::Args)]
 struct RunArgs {
+    /// Model folder (encoder.onnx, head.onnx). Without it, only invalid corrections go out.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// tract threads.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// iceoryx2 prefix of the process group.
     #[arg(long)]
     prefix: Option<String>,
@@ -42,11 +61,24 @@ extern "C" fn on_signal(_: libc::c_int) {
 
 /// Robot state older than this means the controller is gone.
 const CONTROLLER_STALE: Duration = Duration::from_millis(100);
+/// States kept to match frames against: 250 ms at 1 kHz.
+const HISTORY: usize = 256;
+/// A frame whose capture time is further than this from every kept state is not used.
+const MATCH_SLACK_NS: u64 = 20_000_000;
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Run(args) => run(args),
+        Command::Infer(args) => perception::cli_infer::run(args),
     }
+}
+
+/// The state nearest `stamp_ns` within [`MATCH_SLACK_NS`].
+fn state_at(history: &VecDeque<RobotState>, stamp_ns: u64) -> Option<&RobotState> {
+    history
+        .iter()
+        .min_by_key(|s| s.stamp_ns.abs_diff(stamp_ns))
+        .filter(|s| s.stamp_ns.abs_diff(stamp_ns) <= MATCH_SLACK_NS)
 }
 
 fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -56,6 +88,27 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         libc::signal(libc::SIGINT, handler as libc::sighandler_t);
         libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
     }
+    let mut model = match &args.model {
+        Some(dir) => {
+            let options = LoadOptions {
+                threads: args.threads,
+                ..LoadOptions::default()
+            };
+            let m = Definet::load(dir, &options)
+                .with_context(|| format!("perception: loading the model in {}", dir.display()))?;
+            eprintln!(
+                "perception: model {} (id {:016x}) loaded",
+                dir.display(),
+                m.model_id()
+            );
+            Some(m)
+        }
+        None => {
+            eprintln!("perception: no --model: publishing invalid corrections only");
+            None
+        }
+    };
+    let calibration = CellCalibration::sim_default();
     let ipc = PerceptionIpc::open(args.prefix.as_deref()).context("perception: opening IPC")?;
     eprintln!(
         "perception: services open, schema version {}",
@@ -63,14 +116,22 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     let start = Instant::now();
     let end = args.duration.map(|d| start + Duration::from_secs_f64(d));
-    let mut latest_state: Option<RobotState> = None;
+    let mut history: VecDeque<RobotState> = VecDeque::with_capacity(HISTORY);
     let mut last_state_at: Option<Instant> = None;
     let mut controller_alive = false;
+    let mut last_frame: Vec<u8> = Vec::with_capacity(ipc_types::services::MAX_FRAME_BYTES);
+    let mut last_frame_size = (0usize, 0usize);
     let mut seq = 0u64;
-    let mut rejected_frames = 0u64;
+    let (mut rejected_frames, mut unmatched_frames, mut invalid) = (0u64, 0u64, 0u64);
 
     while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
-        if ipc.drain_states(|s| latest_state = Some(*s))? > 0 {
+        let received = ipc.drain_states(|s| {
+            if history.len() == HISTORY {
+                history.pop_front();
+            }
+            history.push_back(*s);
+        })?;
+        if received > 0 {
             last_state_at = Some(Instant::now());
             if !controller_alive {
                 eprintln!("perception: robot state arriving");
@@ -80,37 +141,95 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         if controller_alive && last_state_at.is_some_and(|t| t.elapsed() > CONTROLLER_STALE) {
             eprintln!("perception: no robot state for {CONTROLLER_STALE:?}: controller stale");
             controller_alive = false;
+            history.clear();
         }
         ipc.serve_commands(|cmd| match CommandKind::from_code(cmd.kind) {
             Some(CommandKind::Ping) => CommandReply::new(cmd.seq, true, 0, RejectReason::None),
-            Some(_) => CommandReply::new(cmd.seq, false, 0, RejectReason::NotReady),
+            Some(CommandKind::CaptureTarget) => {
+                let Some(m) = model.as_mut() else {
+                    return CommandReply::new(cmd.seq, false, 0, RejectReason::NotReady);
+                };
+                if last_frame.is_empty() {
+                    return CommandReply::new(cmd.seq, false, 0, RejectReason::NotReady);
+                }
+                let frame = Frame::new(last_frame_size.0, last_frame_size.1, &last_frame);
+                match m.set_target(&frame) {
+                    Ok(()) => {
+                        eprintln!("perception: target captured");
+                        CommandReply::new(cmd.seq, true, 0, RejectReason::None)
+                    }
+                    Err(e) => {
+                        eprintln!("perception: target capture failed: {e}");
+                        CommandReply::new(cmd.seq, false, 0, RejectReason::BadArgument)
+                    }
+                }
+            }
+            Some(_) => CommandReply::new(cmd.seq, false, 0, RejectReason::WrongMode),
             None => CommandReply::new(cmd.seq, false, 0, RejectReason::UnknownCode),
         })?;
-        let processed = ipc.with_newest_frame(|header, pixels| {
+
+        let processed = ipc.with_newest_frame(|header, pixels| -> anyhow::Result<Option<PoseCorrection>> {
             let well_formed = Encoding::from_code(header.encoding) == Some(Encoding::Mono8)
+                && header.stride == header.width
                 && header.payload_len() == pixels.len();
             if !well_formed {
-                return None;
+                anyhow::bail!(
+                    "frame {}: {}x{}, stride {}, encoding {}, {} bytes is not a tight Mono8 frame",
+                    header.seq,
+                    header.width,
+                    header.height,
+                    header.stride,
+                    header.encoding,
+                    pixels.len()
+                );
             }
-            let state = latest_state.filter(|_| controller_alive)?;
+            last_frame.clear();
+            last_frame.extend_from_slice(pixels);
+            last_frame_size = (header.width as usize, header.height as usize);
+            let Some(state) = state_at(&history, header.stamp_ns).copied() else {
+                return Ok(None);
+            };
             let mut c = PoseCorrection::new(seq);
             c.image_seq = header.seq;
             c.image_stamp_ns = header.stamp_ns;
-            c.publish_stamp_ns = state.stamp_ns;
-            // No model loaded yet: a correction that shows perception alive, never valid.
-            c.valid = 0;
-            Some(c)
+            // The bus clock: the newest robot state's stamp is "now" for the controller.
+            c.publish_stamp_ns = history.back().map_or(state.stamp_ns, |s| s.stamp_ns);
+            if let Some(m) = model.as_mut().filter(|m| m.has_target()) {
+                let t0 = Instant::now();
+                let poses = core::array::from_fn(|a| calibration.arms[a].pad_pose_cell(&state.arms[a].ee_pose));
+                let forces = core::array::from_fn(|a| {
+                    calibration.arms[a].pad_wrench_cell(&state.arms[a].ee_pose, &state.arms[a].wrench)
+                });
+                let out = m.infer(&Frame::new(last_frame_size.0, last_frame_size.1, pixels), &poses, &forces)?;
+                c.inference_ns = t0.elapsed().as_nanos() as u64;
+                c.model_id = m.model_id();
+                if out.is_valid() {
+                    c.delta = core::array::from_fn(|a| calibration.arms[a].delta_to_base(&out.delta[a]));
+                    c.valid = c.delta.iter().flatten().all(|v| v.is_finite()) as u8;
+                }
+            }
+            Ok(Some(c))
         })?;
         match processed {
-            Some(Some(c)) => {
+            Some(Ok(Some(c))) => {
+                if c.valid == 0 {
+                    invalid += 1;
+                }
                 ipc.publish_correction(&c)?;
                 seq += 1;
             }
-            Some(None) => rejected_frames += 1,
-            None => {}
+            Some(Ok(None)) => unmatched_frames += 1,
+            Some(Err(e)) => {
+                rejected_frames += 1;
+                if rejected_frames.is_power_of_two() {
+                    eprintln!("perception: frame {rejected_frames} rejected: {e}");
+                }
+            }
+            None => std::thread::sleep(Duration::from_micros(500)),
         }
-        std::thread::sleep(Duration::from_micros(500));
     }
-    eprintln!("perception: stopped after {seq} corrections, {rejected_frames} frames not used");
+    eprintln!(
+        "perception: stopped after {seq} corrections ({invalid} invalid), {rejected_frames} frames rejected, {unmatched_frames} without a matching robot state"
+    );
     Ok(())
 }
