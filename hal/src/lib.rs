@@ -22,7 +22,7 @@
 //! - `ethercat`: EtherCAT master backend via SOEM (GPL-2.0-only: a binary built with it and
 //!   distributed is GPL-2.0).
 //! - `socketcan`: CANopen master backend over Linux SocketCAN.
-//! - `sim-bus`: [`sim_bus::SimBusClient`], the [`CellBus`] to the simulated world process
+//! - `sim-bus`: `sim_bus::SimBusClient`, the [`CellBus`] to the simulated world process
 //!   over iceoryx2.
 //!
 //! # Modules
