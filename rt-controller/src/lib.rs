@@ -25,6 +25,7 @@ pub mod hal_io;
 pub mod history;
 pub mod ipc;
 pub mod ipc_io;
+pub mod ipc_thread;
 pub mod kinematics;
 pub mod laws;
 pub mod runner;

@@ -215,7 +215,21 @@ fn mm_deg(x: f64, y: f64, rz: f64) -> PoseVec {
 fn the_full_loop_body_allocates_nothing_over_100k_cycles() {
     let p = params();
     let prefix = format!("vservo_rtc_alloc_{}_", std::process::id());
-    let ipc = rt_controller::ipc::ControllerIpc::open(Some(&prefix)).expect("IPC opens");
+    let ipc = rt_controller::ipc_thread::ThreadedIpc::start(
+        Some(prefix.clone()),
+        std::time::Duration::from_micros(500),
+    )
+    .expect("IPC helper starts");
+    // Someone listening, so that publishing is real.
+    let config = ipc_types::node::config(Some(&prefix)).expect("config");
+    let listener = ipc_types::node::create_node("alloc-test-listener", &config).expect("node");
+    let state_svc = ipc_types::node::open_pubsub::<ipc_types::RobotState>(
+        &listener,
+        &ipc_types::services::ROBOT_STATE,
+    )
+    .expect("state service");
+    let state_sub =
+        ipc_types::node::subscriber(&state_svc, &ipc_types::services::ROBOT_STATE, 1).expect("sub");
     let start_off = [mm_deg(-4.0, 3.0, -2.0), mm_deg(3.0, -4.0, 4.0)];
     let goal_off = [mm_deg(4.0, -4.0, 4.0), mm_deg(-4.0, 4.0, -4.0)];
     let cell = world_at(&p, start_off, |c| World::new(c).expect("world"));
@@ -231,24 +245,26 @@ fn the_full_loop_body_allocates_nothing_over_100k_cycles() {
             ..SimClock::default()
         },
         bus,
-        rt_controller::ipc_io::IpcMessages::new(ipc),
+        ipc,
         Oracle::new(goals),
     );
     start(&mut r, ServoLaw::Cnn);
     run_for(&mut r, 1_000);
     assert_eq!(r.controller.mode(), ControllerMode::Servoing);
+    // The loop thread counts; the IPC helper thread (which publishes, and where iceoryx2 0.10
+    // allocates one Arc per loaned sample) does not.
     let n = allocations_during(|| run_for(&mut r, 100_000));
-    // iceoryx2 0.10 allocates one Arc per loaned sample (ChunkMutSharedState::new): exactly
-    // one per published message. Everything else in the loop allocates nothing.
-    let published = 100_000 + 100_000 / 100;
-    assert_eq!(
-        n, published,
-        "allocations in 100,000 cycles of the loop body"
-    );
-    assert_eq!(r.messages.errors, 0, "IPC worked throughout");
+    assert_eq!(n, 0, "allocations in 100,000 cycles of the loop body");
+    // The states did reach a subscriber.
+    let seen = ipc_types::node::newest(&state_sub, 8)
+        .expect("receive")
+        .expect("a state");
+    assert!(seen.seq > 1_000, "state seq {}", seen.seq);
     assert_eq!(r.controller.mode(), ControllerMode::Servoing);
     assert_eq!(r.controller.fault_bits(), 0);
     assert!(r.stats.cycles >= 101_000);
+    let Runner { messages, .. } = r;
+    assert_eq!(messages.shutdown(), 0, "IPC worked throughout");
 }
 
 fn converge_case<C: sim_hal::contact::ContactModel>(
