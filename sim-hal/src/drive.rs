@@ -114,6 +114,12 @@ impl SimDrive {
         self.qd_rad_s = 0.0;
     }
 
+    /// Makes the drive fault with `error_code` (0x603F), as its own supervision would (fault
+    /// injection for tests of the controller's fault handling).
+    pub fn inject_fault(&mut self, error_code: u16) {
+        self.device.raise_fault(error_code);
+    }
+
     /// Advances one period of `dt_s`; `output` is `Some` when fresh outputs arrived this cycle.
     pub fn step(&mut self, output: Option<&DriveOutput>, dt_s: f64) {
         self.device.boot();

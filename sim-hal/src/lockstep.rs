@@ -16,12 +16,16 @@ use ipc_types::bus::{BusInputs, BusOutputs};
 #[derive(Debug, Clone)]
 pub struct LockstepCell<C: ContactModel = Cloth> {
     world: World<C>,
+    lose_next: u32,
 }
 
 impl<C: ContactModel> LockstepCell<C> {
     /// Wraps `world`.
     pub fn new(world: World<C>) -> Self {
-        Self { world }
+        Self {
+            world,
+            lose_next: 0,
+        }
     }
 
     /// The world (ground truth, camera clock).
@@ -40,6 +44,13 @@ impl<C: ContactModel> LockstepCell<C> {
         self.world.step(None);
     }
 
+    /// Makes the next `n` exchanges lose their frame: the world advances without the
+    /// outputs (the drives count missed cycles) and the exchange fails with
+    /// [`ErrorKind::Timeout`], leaving the inputs unchanged, as a real bus does on a lost frame.
+    pub fn lose_next_exchanges(&mut self, n: u32) {
+        self.lose_next = n;
+    }
+
     /// Gives the world back.
     pub fn into_world(self) -> World<C> {
         self.world
@@ -55,6 +66,11 @@ impl<C: ContactModel> CellBus for LockstepCell<C> {
     fn exchange(&mut self, outputs: &BusOutputs, inputs: &mut BusInputs) -> Result<(), ErrorKind> {
         if outputs.schema_version != SCHEMA_VERSION {
             return Err(ErrorKind::Protocol);
+        }
+        if self.lose_next > 0 {
+            self.lose_next -= 1;
+            self.world.step(None);
+            return Err(ErrorKind::Timeout);
         }
         self.world.step(Some(outputs));
         self.world.sample(inputs);

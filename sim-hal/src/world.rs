@@ -116,6 +116,7 @@ pub struct World<C: ContactModel = Cloth> {
     contact: C,
     pads: [PadPose; NUM_ARMS],
     true_wrench: [[f64; 6]; NUM_ARMS],
+    external_force_cell: [[f64; 3]; NUM_ARMS],
     time_ns: u64,
     cycle: u64,
     last_seq: Option<u64>,
@@ -203,6 +204,7 @@ impl<C: ContactModel> World<C> {
             contact,
             pads: [PadPose::lifted_at([0.0; 2], 0.0, 1.0); NUM_ARMS],
             true_wrench: [[0.0; 6]; NUM_ARMS],
+            external_force_cell: [[0.0; 3]; NUM_ARMS],
             time_ns: 0,
             cycle: 0,
             last_seq: None,
@@ -228,7 +230,8 @@ impl<C: ContactModel> World<C> {
         self.contact.step(self.dt_s, &self.pads);
         for a in 0..NUM_ARMS {
             let flange = self.flange_in_cell(ArmId::ALL[a]);
-            let f_cell = Vector3::from(self.contact.pad_force_cell(a));
+            let f_cell = Vector3::from(self.contact.pad_force_cell(a))
+                + Vector3::from(self.external_force_cell[a]);
             let t_cell = Vector3::new(0.0, 0.0, self.contact.pad_torque_z_nm(a));
             let inv = flange.rotation.inverse();
             let f_s = inv * f_cell;
@@ -387,6 +390,20 @@ impl<C: ContactModel> World<C> {
     /// Drive `joint` of `arm`.
     pub fn drive(&self, arm: ArmId, joint: usize) -> Option<&SimDrive> {
         self.drives[arm.index()].get(joint)
+    }
+
+    /// Adds `force_n` (cell frame, N, acting on the pad's contact disc) to what the fabric
+    /// exerts on `arm`'s pad from the next step on, until changed: a collision or a person
+    /// pushing the tool, for tests of force limits. `[0.0; 3]` removes it.
+    pub fn set_external_force_cell(&mut self, arm: ArmId, force_n: [f64; 3]) {
+        self.external_force_cell[arm.index()] = force_n;
+    }
+
+    /// Makes drive `joint` of `arm` fault with `error_code` (ignored for `joint >= 6`).
+    pub fn inject_drive_fault(&mut self, arm: ArmId, joint: usize, error_code: u16) {
+        if let Some(d) = self.drives[arm.index()].get_mut(joint) {
+            d.inject_fault(error_code);
+        }
     }
 
     /// Puts `arm` at `q_rad`, at rest, without simulating the motion (scenario set-up; the

@@ -324,3 +324,76 @@ fn tare_then_pull_reads_tension_in_sensor_frame() {
     assert!(f_cell.x > 4.5 && f_cell.x < 7.5, "{f_cell:?}");
     assert!(f_cell.y.abs() < 0.5, "{f_cell:?}");
 }
+
+#[test]
+fn lost_frames_time_out_and_keep_the_old_inputs() {
+    let mut cell = spring_cell(WorldConfig::default());
+    let mut t = 0;
+    enable_all(&mut cell, &mut t);
+    let before = *cell.inputs();
+    cell.bus_mut().lose_next_exchanges(3);
+    for _ in 0..3 {
+        t += 1_000_000;
+        let e = cell.exchange(t).expect_err("lost frame");
+        assert_eq!(hal::Error::kind(&e), ErrorKind::Timeout);
+        assert_eq!(*cell.inputs(), before);
+    }
+    t += 1_000_000;
+    cell.exchange(t).expect("frames flow again");
+    // The world kept its own time while the frames were lost.
+    assert_eq!(cell.inputs().stamp_ns, before.stamp_ns + 4_000_000);
+}
+
+#[test]
+fn injected_drive_fault_reaches_the_controller() {
+    let mut cell = spring_cell(WorldConfig::default());
+    let mut t = 0;
+    enable_all(&mut cell, &mut t);
+    cell.bus_mut()
+        .world_mut()
+        .inject_drive_fault(ArmId::B, 4, 0x2310);
+    t += 1_000_000;
+    cell.exchange(t).expect("exchange");
+    assert_eq!(
+        cell.arm(ArmId::B).feedback().expect("fb").state,
+        DriveState::Fault
+    );
+    assert_eq!(cell.arm(ArmId::B).error_codes()[4], 0x2310);
+    assert_eq!(
+        cell.arm(ArmId::A).feedback().expect("fb").state,
+        DriveState::Enabled
+    );
+}
+
+#[test]
+fn external_force_saturates_the_sensor_and_sets_its_error_bits() {
+    let mut cell = spring_cell(WorldConfig::default());
+    let mut t = 0;
+    enable_all(&mut cell, &mut t);
+    cell.bus_mut()
+        .world_mut()
+        .set_external_force_cell(ArmId::A, [0.0, 0.0, 2000.0]);
+    t += 1_000_000;
+    cell.exchange(t).expect("exchange");
+    let r = cell.arm(ArmId::A).reading().expect("reading");
+    assert_eq!(
+        r.status,
+        sim_hal::ft::STATUS_ERROR | sim_hal::ft::STATUS_SATURATED
+    );
+    assert_eq!(cell.arm(ArmId::B).reading().expect("reading").status, 0);
+    cell.bus_mut()
+        .world_mut()
+        .set_external_force_cell(ArmId::A, [0.0, 3.0, 0.0]);
+    t += 1_000_000;
+    cell.exchange(t).expect("exchange");
+    cell.arm(ArmId::A).tare().expect("tare");
+    cell.bus_mut()
+        .world_mut()
+        .set_external_force_cell(ArmId::A, [0.0, 0.0, 0.0]);
+    t += 1_000_000;
+    cell.exchange(t).expect("exchange");
+    // The tare was taken with the 3 N push, so removing it reads -3 N along cell y.
+    let r = cell.arm(ArmId::A).reading().expect("reading");
+    let f = cell.bus().world().flange_in_cell(ArmId::A).rotation * Vector3::from(r.wrench.force_n);
+    assert!((f.y + 3.0).abs() < 0.3, "{f:?}");
+}
