@@ -12,16 +12,22 @@
 //!    next episode starts from a fresh flat cloth, so that every episode depends on its index
 //!    alone and the data do not depend on the thread count.
 //!
-//! The pads move kinematically; arms are not simulated here. A pose is the pad's pose in the
-//! cell frame, `[x, y, z, rx, ry, rz]` (m, rad), with z = rx = ry = 0 while pressing; a label
-//! is the difference of two such poses, so only x, y and rz are non-zero.
+//! The pads move kinematically; arms are not simulated here. What the controller would see is
+//! computed from the pad poses: each flange sits [`PAD_THICKNESS_M`] above its pad centre with
+//! the reference orientation turned by the pad's rotation about z ([`flange_in_cell`], the
+//! inverse of how the world places the pads), expressed in its arm's base frame
+//! ([`crate::base_in_cell`]); the wrench is rotated into the F/T sensor frame as the world's F/T
+//! model does. Labels are [`hal::kinematics::pose_delta`] of those base-frame poses, so they are
+//! directly the controller's `r* - r`; only x, y and rz are non-zero.
 //!
 //! # Output (`DIR`)
 //! - `labels.json`: `{"meta": {...}, "pairs": [...]}`; each pair has `index`, `episode`, `step`,
-//!   `pose_current`, `pose_target` (2 x 6 each, arm A then B), `wrench_current`, `wrench_target`
-//!   (2 x 6: `[fx, fy, fz, tx, ty, tz]`, N and N m, what cloth and table exert on the pad, cell
-//!   frame, at the pad's contact centre; tx = ty = 0), `label` (2 x 6, `pose_target -
-//!   pose_current`), `max_height_current_m`, `max_height_target_m`.
+//!   `pose_current`, `pose_target` (2 x 6 each, arm A then B: flange `[x, y, z, rx, ry, rz]` in
+//!   the arm's base frame, m and rad), `wrench_current`, `wrench_target` (2 x 6:
+//!   `[fx, fy, fz, tx, ty, tz]` on the tool in its sensor frame, N and N m, true: no bias, no
+//!   noise), `label` (2 x 6, `pose_target - pose_current`, angles wrapped), the same three in the
+//!   cell frame at the pad centre (`pad_current_cell`, `pad_target_cell`, `wrench_current_cell`,
+//!   `wrench_target_cell`, `label_cell`), and `max_height_current_m`, `max_height_target_m`.
 //! - `target.u8`, `current.u8`: the images, `pairs` records of `side * side` bytes each (row-major
 //!   Mono8, `side` = 128 by default), record `i` belonging to pair `i`. Each is the centred
 //!   square crop of the 640 x 480 render, box-downsampled, with the ROI mask applied (masked
@@ -36,7 +42,11 @@
 
 use crate::camera::{Camera, CameraParams, TASK_HALF_WIDTH_M};
 use crate::cloth::{Cloth, ClothParams, PadPose};
-use crate::{PAD_A_REF_CELL_M, PAD_B_REF_CELL_M};
+use crate::{PAD_A_REF_CELL_M, PAD_B_REF_CELL_M, PAD_THICKNESS_M, base_in_cell, pad_ref_cell_m};
+use hal::cell::ArmId;
+use hal::kinematics::{self, reference};
+use ipc_types::Pose;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::fmt::Write as _;
@@ -141,10 +151,16 @@ pub enum CollectError {
 pub struct Capture {
     /// ROI-masked, downsampled image.
     pub image: Vec<u8>,
-    /// Pad poses `[x, y, z, rx, ry, rz]`, cell frame, m and rad (A, B).
+    /// Flange poses `[x, y, z, rx, ry, rz]`, each in its arm's base frame, m and rad (A, B):
+    /// what the controller's forward kinematics reports.
     pub pose: [[f64; 6]; 2],
-    /// Wrench on each pad `[fx, fy, fz, tx, ty, tz]`, cell frame, N and N m (A, B).
+    /// True wrench on each tool in its sensor frame `[fx, fy, fz, tx, ty, tz]`, N and N m (A, B):
+    /// what a bias-compensated, noise-free F/T sensor reads.
     pub wrench: [[f64; 6]; 2],
+    /// Pad poses in the cell frame `[x, y, z, rx, ry, rz]` (z = rx = ry = 0), m and rad.
+    pub pad_cell: [[f64; 6]; 2],
+    /// Wrench on each pad in the cell frame, at the pad centre (tx = ty = 0).
+    pub wrench_cell: [[f64; 6]; 2],
     /// Highest point of the cloth, m.
     pub max_height_m: f64,
 }
@@ -316,7 +332,7 @@ impl Collector {
             }
         }
         let refs = [PAD_A_REF_CELL_M, PAD_B_REF_CELL_M];
-        let pose = [0, 1].map(|i| {
+        let pad_cell = [0, 1].map(|i| {
             [
                 refs[i][0] + o[i][0],
                 refs[i][1] + o[i][1],
@@ -326,14 +342,31 @@ impl Collector {
                 o[i][2],
             ]
         });
-        let wrench = [0, 1].map(|i| {
+        let wrench_cell = [0, 1].map(|i| {
             let f = self.cloth.pad_force_cell(i);
             [f[0], f[1], f[2], 0.0, 0.0, self.cloth.pad_torque_z_nm(i)]
         });
+        let mut pose = [[0.0; 6]; 2];
+        let mut wrench = [[0.0; 6]; 2];
+        for (i, arm) in ArmId::ALL.into_iter().enumerate() {
+            let flange = flange_in_cell(arm, &o[i]);
+            pose[i] =
+                kinematics::isometry_to_pose(&(base_in_cell(arm).inverse() * flange)).to_array();
+            // As the world's F/T model does: rotate into the sensor frame; the force acts at the
+            // contact disc, PAD_THICKNESS_M out along the sensor z axis.
+            let inv = flange.rotation.inverse();
+            let w = wrench_cell[i];
+            let f_s = inv * Vector3::new(w[0], w[1], w[2]);
+            let t_s = Vector3::new(0.0, 0.0, PAD_THICKNESS_M).cross(&f_s)
+                + inv * Vector3::new(w[3], w[4], w[5]);
+            wrench[i] = [f_s.x, f_s.y, f_s.z, t_s.x, t_s.y, t_s.z];
+        }
         Capture {
             image,
             pose,
             wrench,
+            pad_cell,
+            wrench_cell,
             max_height_m: self.cloth.max_height_m(),
         }
     }
@@ -385,6 +418,20 @@ impl Collector {
     pub fn simulated_s(&self) -> f64 {
         self.steps as f64 * self.cfg.control_dt_s
     }
+}
+
+/// The flange frame of `arm` in the cell frame when its pad is at offset `o` (dx, dy, drz) from
+/// the reference: the reference flange orientation turned by `drz` about the vertical, the
+/// flange [`PAD_THICKNESS_M`] above the pad centre (the inverse of the world's pad pose).
+pub fn flange_in_cell(arm: ArmId, o: &[f64; 3]) -> Isometry3<f64> {
+    let r_ref = base_in_cell(arm).rotation
+        * kinematics::pose_to_isometry(&reference::POSES[arm.index()]).rotation;
+    let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), o[2]);
+    let pad = pad_ref_cell_m(arm);
+    Isometry3::from_parts(
+        Translation3::new(pad[0] + o[0], pad[1] + o[1], PAD_THICKNESS_M),
+        turn * r_ref,
+    )
 }
 
 /// A 640 x 480 (camera size) scene for the gallery: the pads at `o`, after settling.
@@ -576,8 +623,15 @@ pub fn collect(
                     current_file
                         .write_all(&cur.image)
                         .map_err(io(&current_path))?;
-                    let label: [[f64; 6]; 2] =
-                        [0, 1].map(|i| [0, 1, 2, 3, 4, 5].map(|k| tgt.pose[i][k] - cur.pose[i][k]));
+                    let label: [[f64; 6]; 2] = [0, 1].map(|i| {
+                        kinematics::pose_delta(
+                            &Pose::from_array(cur.pose[i]),
+                            &Pose::from_array(tgt.pose[i]),
+                        )
+                    });
+                    let label_cell: [[f64; 6]; 2] = [0, 1].map(|i| {
+                        [0, 1, 2, 3, 4, 5].map(|k| tgt.pad_cell[i][k] - cur.pad_cell[i][k])
+                    });
                     height_sum += tgt.max_height_m;
                     if written > 0 {
                         pairs_json.push_str(",\n");
@@ -593,6 +647,11 @@ pub fn collect(
                         ("wrench_current", &cur.wrench),
                         ("wrench_target", &tgt.wrench),
                         ("label", &label),
+                        ("pad_current_cell", &cur.pad_cell),
+                        ("pad_target_cell", &tgt.pad_cell),
+                        ("wrench_current_cell", &cur.wrench_cell),
+                        ("wrench_target_cell", &tgt.wrench_cell),
+                        ("label_cell", &label_cell),
                     ] {
                         let _ = write!(pairs_json, "\"{name}\":");
                         json_rows(&mut pairs_json, rows);
@@ -626,9 +685,10 @@ pub fn collect(
         "{{\"meta\":{{\"format\":\"{FORMAT}\",\"pairs\":{written},\"episodes\":{episodes},\"seed\":{},\
          \"image_side_px\":{side},\"image_bytes\":{},\"images\":{{\"target\":\"target.u8\",\"current\":\"current.u8\",\
          \"roi_mask\":\"roi_mask.u8\"}},\"render_width_px\":{},\"render_height_px\":{},\"crop_px\":{},\
-         \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each pad in the cell frame, arm A then B\",\
-         \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each pad, cell frame, at the pad centre\",\
-         \"label\":\"pose_target - pose_current per arm\",\"task_half_width_m\":",
+         \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B\",\
+         \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)\",\
+         \"label\":\"pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)\",\
+         \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\",\"task_half_width_m\":",
         cfg.seed,
         side * side,
         cfg.camera.width_px,
@@ -672,4 +732,45 @@ pub fn collect(
 
 fn next_missing(written: usize, wanted: usize) -> bool {
     written < wanted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_offset_is_the_reference_flange_pose() {
+        for arm in ArmId::ALL {
+            let f = base_in_cell(arm).inverse() * flange_in_cell(arm, &[0.0; 3]);
+            let want = kinematics::pose_to_isometry(&reference::POSES[arm.index()]);
+            assert!((f.translation.vector - want.translation.vector).norm() < 1e-12);
+            assert!(f.rotation.angle_to(&want.rotation) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn offsets_map_to_base_frame_deltas_the_world_would_see() {
+        for arm in ArmId::ALL {
+            let o = [0.003, -0.002, 0.04];
+            let a = kinematics::isometry_to_pose(
+                &(base_in_cell(arm).inverse() * flange_in_cell(arm, &[0.0; 3])),
+            );
+            let b = kinematics::isometry_to_pose(
+                &(base_in_cell(arm).inverse() * flange_in_cell(arm, &o)),
+            );
+            let d = kinematics::pose_delta(&a, &b);
+            // Base frames are only yawed: the translation keeps its length, z and the tilt stay.
+            assert!(
+                ((d[0] * d[0] + d[1] * d[1]).sqrt() - (o[0] * o[0] + o[1] * o[1]).sqrt()).abs()
+                    < 1e-12
+            );
+            assert!(d[2].abs() < 1e-12 && d[3].abs() < 1e-9 && d[4].abs() < 1e-9);
+            assert!((d[5] - o[2]).abs() < 1e-9, "{d:?}");
+            // The world reads the pad's rotation off the flange x axis.
+            let x = flange_in_cell(arm, &o).rotation * Vector3::x();
+            let x0 = flange_in_cell(arm, &[0.0; 3]).rotation * Vector3::x();
+            let turn = kinematics::wrap_angle(x.y.atan2(x.x) - x0.y.atan2(x0.x));
+            assert!((turn - o[2]).abs() < 1e-12);
+        }
+    }
 }
