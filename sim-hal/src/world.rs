@@ -115,6 +115,9 @@ pub struct World<C: ContactModel = Cloth> {
     ft: [SimFtSensor; NUM_ARMS],
     contact: C,
     pads: [PadPose; NUM_ARMS],
+    /// Flange frames from the true joints, refreshed whenever the joints change.
+    flange_base: [Isometry3<f64>; NUM_ARMS],
+    flange_cell: [Isometry3<f64>; NUM_ARMS],
     true_wrench: [[f64; 6]; NUM_ARMS],
     external_force_cell: [[f64; 3]; NUM_ARMS],
     time_ns: u64,
@@ -203,6 +206,8 @@ impl<C: ContactModel> World<C> {
             ft,
             contact,
             pads: [PadPose::lifted_at([0.0; 2], 0.0, 1.0); NUM_ARMS],
+            flange_base: [Isometry3::identity(); NUM_ARMS],
+            flange_cell: [Isometry3::identity(); NUM_ARMS],
             true_wrench: [[0.0; 6]; NUM_ARMS],
             external_force_cell: [[0.0; 3]; NUM_ARMS],
             time_ns: 0,
@@ -229,7 +234,7 @@ impl<C: ContactModel> World<C> {
         self.update_pads();
         self.contact.step(self.dt_s, &self.pads);
         for a in 0..NUM_ARMS {
-            let flange = self.flange_in_cell(ArmId::ALL[a]);
+            let flange = self.flange_cell[a];
             let f_cell = Vector3::from(self.contact.pad_force_cell(a))
                 + Vector3::from(self.external_force_cell[a]);
             let t_cell = Vector3::new(0.0, 0.0, self.contact.pad_torque_z_nm(a));
@@ -259,7 +264,10 @@ impl<C: ContactModel> World<C> {
 
     fn update_pads(&mut self) {
         for arm in ArmId::ALL {
-            let flange = self.flange_in_cell(arm);
+            let a = arm.index();
+            self.flange_base[a] = self.model.fk(&self.true_q(arm));
+            self.flange_cell[a] = self.base_in_cell[a] * self.flange_base[a];
+            let flange = self.flange_cell[a];
             let disc = flange * nalgebra::Point3::new(0.0, 0.0, PAD_THICKNESS_M);
             let x_axis = flange.rotation * Vector3::x();
             let rz_rad = x_axis.y.atan2(x_axis.x);
@@ -343,7 +351,7 @@ impl<C: ContactModel> World<C> {
 
     /// True flange frame of `arm` in its base frame.
     pub fn flange_in_base(&self, arm: ArmId) -> Isometry3<f64> {
-        self.model.fk(&self.true_q(arm))
+        self.flange_base[arm.index()]
     }
 
     /// True flange pose of `arm` in its base frame.
@@ -353,7 +361,7 @@ impl<C: ContactModel> World<C> {
 
     /// True flange frame of `arm` in the cell frame.
     pub fn flange_in_cell(&self, arm: ArmId) -> Isometry3<f64> {
-        self.base_in_cell[arm.index()] * self.flange_in_base(arm)
+        self.flange_cell[arm.index()]
     }
 
     /// True flange pose of `arm` in the cell frame.
