@@ -35,6 +35,8 @@ enum Command {
 enum BenchCommand {
     /// Cross-process ping-pong latency: iceoryx2 against a Unix domain socket.
     Ipc(cli::bench_ipc::Args),
+    /// Per-frame CNN latency: tract against onnxruntime on the same model files.
+    Infer(cli::bench_infer::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -43,6 +45,7 @@ fn main() -> anyhow::Result<()> {
         Command::Demo(args) => cli::demo::run(args),
         Command::Collect(args) => cli::collect::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
+        Command::Bench(BenchCommand::Infer(args)) => cli::bench_infer::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }
 }

@@ -93,6 +93,41 @@ def _pick(d: dict, *names):
     raise KeyError(f"none of {names} in {sorted(d)}")
 
 
+def load_collect_v1(root: str, meta_all: dict) -> Dataset:
+    """`vservo-collect-v1` (sim-hal/src/collect/README.md): labels.json {"meta", "pairs"}, the images
+    as raw records in target.u8 / current.u8 (record i belongs to pair i), roi_mask.u8 (255 = kept)."""
+    meta = meta_all["meta"]
+    pairs = meta_all["pairs"]
+    n, side = int(meta["pairs"]), int(meta["image_side_px"])
+    if len(pairs) != n:
+        raise ValueError(f"{root}/labels.json: meta.pairs is {n} but {len(pairs)} pairs are listed")
+    files = meta.get("images", {})
+
+    def records(name: str, count: int) -> np.ndarray:
+        path = os.path.join(root, name)
+        a = np.fromfile(path, dtype=np.uint8)
+        if a.size != count * side * side:
+            raise ValueError(f"{path}: {a.size} bytes, expected {count} x {side} x {side}")
+        return a.reshape(count, side, side)
+
+    tgt = records(files.get("target", "target.u8"), n)
+    cur = records(files.get("current", "current.u8"), n)
+    mask = (records(files.get("roi_mask", "roi_mask.u8"), 1)[0] > 127).astype(np.uint8)
+    delta = np.array([p["label"] for p in pairs], dtype=np.float64).reshape(n, 2, 6)
+    delta[..., 3:] = wrap_angle(delta[..., 3:])
+    return Dataset(
+        images=np.concatenate([tgt, cur]),
+        target=np.arange(n, dtype=np.int64),
+        current=np.arange(n, 2 * n, dtype=np.int64),
+        poses=np.array([p["pose_current"] for p in pairs], dtype=np.float64).reshape(n, 2, 6),
+        wrenches=np.array([p["wrench_current"] for p in pairs], dtype=np.float64).reshape(n, 2, 6),
+        delta=delta,
+        roi_mask=mask,
+        recipe={k: v for k, v in meta.items() if k not in ("images",)},
+        episode=np.array([p["episode"] for p in pairs], dtype=np.int64),
+    )
+
+
 def load(root: str) -> Dataset:
     """Loads a dataset folder written by `vservo collect` (or by `synth.py`).
 
@@ -108,6 +143,8 @@ def load(root: str) -> Dataset:
         raise ValueError(f"{root}: no labels.json/dataset.json/pairs.json/index.json")
     with open(labels_path) as f:
         meta = json.load(f)
+    if meta.get("meta", {}).get("format") == "vservo-collect-v1":
+        return load_collect_v1(root, meta)
     units = meta.get("units", {})
     pairs = _pick(meta, "pairs", "samples")
 
@@ -153,4 +190,42 @@ def load(root: str) -> Dataset:
         roi_mask=mask,
         recipe=meta.get("recipe", {}),
         episode=np.array(ep, dtype=np.int64),
+    )
+
+
+def load_many(roots: list[str]) -> Dataset:
+    """Concatenates several dataset folders (e.g. collections with different seeds); episode numbers
+    are offset so that the split by episode never mixes folders' episodes."""
+    parts = [load(r) for r in roots]
+    if len(parts) == 1:
+        return parts[0]
+    shapes = {p.image_shape for p in parts}
+    if len(shapes) != 1:
+        raise ValueError(f"datasets {roots} have different image sizes {shapes}")
+    masks = [p.roi_mask for p in parts]
+    if any(m is None for m in masks) or any(not np.array_equal(masks[0], m) for m in masks[1:]):
+        raise ValueError(f"datasets {roots} do not share one ROI mask")
+    images, tgt, cur, ep = [], [], [], []
+    off_img, off_ep = 0, 0
+    for p in parts:
+        images.append(p.images)
+        tgt.append(p.target + off_img)
+        cur.append(p.current + off_img)
+        e = p.episode if p.episode is not None else np.arange(p.n_pairs)
+        ep.append(e + off_ep)
+        off_img += p.images.shape[0]
+        off_ep += int(e.max()) + 1
+    recipe = dict(parts[0].recipe)
+    recipe["parts"] = [{"dir": os.path.abspath(r), **p.recipe} for r, p in zip(roots, parts)]
+    recipe["pairs"] = int(sum(p.n_pairs for p in parts))
+    return Dataset(
+        images=np.concatenate(images),
+        target=np.concatenate(tgt),
+        current=np.concatenate(cur),
+        poses=np.concatenate([p.poses for p in parts]),
+        wrenches=np.concatenate([p.wrenches for p in parts]),
+        delta=np.concatenate([p.delta for p in parts]),
+        roi_mask=masks[0],
+        recipe=recipe,
+        episode=np.concatenate(ep),
     )

@@ -178,7 +178,7 @@ def fit_spec(d: ds.Dataset, train_idx: np.ndarray, use_ft: bool) -> dict:
             "rows": ["arm_a", "arm_b"],
             "components": AXES,
             "units": POSE_UNITS,
-            "frame": "each arm's end-effector pose in its own base frame, R = Rz(rz) Ry(ry) Rx(rx)",
+            "frame": "as in the training data: see dataset.pose_layout",
             "normalize": "x = d / std, d = pose - reference, angles of d wrapped to (-pi, pi]",
             "reference": ref.tolist(),
             "std": pose_std.tolist(),
@@ -203,7 +203,7 @@ def fit_spec(d: ds.Dataset, train_idx: np.ndarray, use_ft: bool) -> dict:
             "rows": ["arm_a", "arm_b"],
             "components": ["fx", "fy", "fz", "tx", "ty", "tz"],
             "units": WRENCH_UNITS,
-            "frame": "bias-compensated wrench in each arm's sensor frame",
+            "frame": "as in the training data: see dataset.wrench_layout",
             "normalize": "x = (wrench - mean) / std",
             "mean": wr.mean(0).tolist(),
             "std": np.maximum(wr.std(0), WRENCH_STD_FLOOR).tolist(),
@@ -298,11 +298,12 @@ def train(args) -> None:
     np.random.seed(args.seed)
     use_ft = not args.no_ft
     t0 = time.time()
-    d = ds.load(args.data)
+    d = ds.load_many(args.data)
     print(f"loaded {d.n_pairs} pairs, {d.images.shape[0]} images {d.image_shape} in {time.time() - t0:.1f}s", flush=True)
     tr, va = split_by_episode(d, args.val_frac, args.seed)
     spec = fit_spec(d, tr, use_ft)
-    spec["preprocess"] = preprocess_spec(args.data, d)
+    spec["preprocess"] = preprocess_spec(d)
+    spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
     net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft)
     opt = torch.optim.Adadelta(net.parameters(), lr=args.lr)
     weights = tuple(args.loss_weights)
@@ -342,7 +343,8 @@ def train(args) -> None:
         if time.time() > deadline:
             print(f"time budget of {args.max_minutes} min reached after epoch {epoch + 1}", flush=True)
             break
-    export(args.out)
+    k = va[0]
+    export(args.out, (d.images[d.current[k]], d.images[d.target[k]], d.poses[k], d.wrenches[k], d.delta[k]))
 
 
 def config(args) -> dict:
@@ -356,7 +358,7 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
         "model": os.path.basename(os.path.normpath(args.out)),
         "uses_force_torque": use_ft,
         "dataset": {
-            "dir": os.path.abspath(args.data),
+            "dirs": [os.path.abspath(x) for x in args.data],
             "pairs": d.n_pairs,
             "images": int(d.images.shape[0]),
             "image_shape": list(d.image_shape),
@@ -364,6 +366,7 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
             "val_pairs": int(len(va)),
             "split": f"by press-down episode, {args.val_frac:.0%} held out, seed {args.seed}",
             "recipe": d.recipe,
+            "collect_command": args.collect_cmd,
         },
         "config": config(args),
         "loss": "paper eq. 3 on normalised outputs, weights alpha, beta, gamma, epsilon = " + str(list(args.loss_weights)),
@@ -378,24 +381,23 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
         json.dump(m, f, indent=1)
 
 
-def preprocess_spec(data_dir: str, d: ds.Dataset) -> dict:
-    """How a camera frame becomes the model input, taken from the dataset's own description."""
+def preprocess_spec(d: ds.Dataset) -> dict:
+    """How a camera frame becomes the model input, as the collector did it (sim_hal::camera::
+    Camera::downsample_square): the centred square crop of the render, box-downsampled with integer
+    box bounds (`y0 = oy * crop / side`) and rounded means, then the model-size ROI mask (0 = masked)."""
     h, w = d.image_shape
+    r = d.recipe
+    sw, sh = int(r.get("render_width_px", 640)), int(r.get("render_height_px", 480))
+    crop = int(r.get("crop_px", min(sw, sh)))
     p = {
-        "source_width": 640,
-        "source_height": 480,
-        "crop": [80, 0, 480, 480],
-        "resize": "area",
+        "source_width": sw,
+        "source_height": sh,
+        "crop": [(sw - crop) // 2, (sh - crop) // 2, crop, crop],
+        "resize": "box-int",
         "output_width": w,
         "output_height": h,
         "mask_fill": 0,
     }
-    try:
-        with open(os.path.join(data_dir, "labels.json")) as f:
-            meta = json.load(f)
-        p.update(meta.get("preprocess", {}))
-    except (OSError, ValueError):
-        pass
     if d.roi_mask is not None:
         p["roi_mask_rle"] = rle(d.roi_mask)
     return p
@@ -436,7 +438,7 @@ def _onnx_export(module, args, path, in_names, out_names):
         torch.onnx.export(module, args, path, external_data=False, **kw)
 
 
-def export(out: str) -> None:
+def export(out: str, sample=None) -> None:
     import onnx
 
     net, spec, cfg, use_ft = load_checkpoint(out)
@@ -485,14 +487,14 @@ def export(out: str) -> None:
         json.dump(common, f, indent=1)
     import fixture
 
-    fixture.write(out)
+    fixture.write(out, sample)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description="Multimodal DEFINET: train and export")
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train")
-    t.add_argument("--data", required=True, help="dataset folder written by `vservo collect`")
+    t.add_argument("--data", required=True, nargs="+", help="dataset folder(s) written by `vservo collect`")
     t.add_argument("--out", required=True, help="model folder, e.g. models/definet-small")
     t.add_argument("--backbone", choices=sorted(BACKBONES), default="small")
     t.add_argument("--width-div", type=int, default=1, help="divide every conv width by this (vgg16 at /4: 4)")
@@ -505,6 +507,7 @@ def main() -> None:
     t.add_argument("--val-frac", type=float, default=0.15)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--collect-cmd", default="", help="the `vservo collect` command(s) that made the data, for metrics.json")
     t.add_argument("--max-minutes", type=float, default=0.0, help="stop after the epoch that crosses this budget (0: none)")
     t.set_defaults(func=train)
     e = sub.add_parser("export")

@@ -43,7 +43,9 @@ def _inputs(spec: dict, rng: np.random.Generator):
     return cur, tgt, poses, forces
 
 
-def write(model_dir: str) -> dict:
+def write(model_dir: str, sample=None) -> dict:
+    """sample: optional (current u8 [H, W], target u8 [H, W], poses [2, 6], forces [2, 6], label [2, 6])
+    from the validation split; otherwise synthetic inputs."""
     import onnxruntime as ort
 
     import definet
@@ -54,7 +56,12 @@ def write(model_dir: str) -> dict:
         h, w = spec["image"]["shape"][2:]
         mask = unrle(spec["preprocess"]["roi_mask_rle"], h, w)
     rng = np.random.default_rng(1234)
-    cur, tgt, poses, forces = _inputs(spec, rng)
+    label = None
+    if sample is not None:
+        cur, tgt, poses, forces, label = sample
+        cur, tgt = np.ascontiguousarray(cur), np.ascontiguousarray(tgt)
+    else:
+        cur, tgt, poses, forces = _inputs(spec, rng)
     if mask is not None:  # the images as the camera path delivers them: ROI already applied
         cur, tgt = cur * mask, tgt * mask
     xc = definet.norm_images(cur[None], spec, mask)
@@ -95,6 +102,7 @@ def write(model_dir: str) -> dict:
         "y_ort_full": y_full.tolist(),
         "delta_torch": definet.denorm_delta(y_torch, spec).tolist(),
         "delta_ort_split": definet.denorm_delta(y_ort, spec).tolist(),
+        "label": None if label is None else np.asarray(label).tolist(),
         "max_abs_torch_vs_ort": float(np.abs(y_torch - y_ort).max()),
         "max_abs_split_vs_full": float(np.abs(y_ort - y_full).max()),
     }

@@ -1,11 +1,12 @@
-//! Camera frame -> model input: crop, area resize, ROI mask, normalisation.
+//! Camera frame -> model input: crop, box downsampling, ROI mask, normalisation.
 //!
-//! The collector (`vservo collect`) turns each 640x480 render into the model-size image the same way:
-//! crop the rectangle [`PreprocessSpec::crop`], resize it by area averaging (each output pixel is the
-//! mean of the source pixels its footprint covers, fractional pixels weighted by coverage), round to
-//! u8, then set the pixels outside the ROI mask to `mask_fill`. The model input is
-//! `(u8 / 255 - mean) / std`. All weights and buffers are computed at construction, so a frame costs
-//! no allocation.
+//! This is the same computation as the collector's (`sim_hal::camera::Camera::downsample_square`),
+//! so that the network sees at run time what it saw in training: crop the rectangle
+//! [`PreprocessSpec::crop`] (the centred 480x480 square of a 640x480 frame), box-downsample it with
+//! integer box bounds (output `o` averages source `[o * n / m, (o + 1) * n / m)`, so boxes of 3 or 4
+//! pixels for 480 -> 128) and the rounded mean `(sum + count / 2) / count`, then set the pixels outside
+//! the model-size ROI mask to `mask_fill`. The model input is `(u8 / 255 - mean) / std`. The box bounds
+//! and the lookup table are computed at construction, so a frame costs no allocation.
 
 use crate::spec::{ImageSpec, PreprocessSpec};
 
@@ -49,35 +50,16 @@ impl<'a> Frame<'a> {
     }
 }
 
-/// Separable area-resize weights for one axis: for each output index, the source range and weights.
-#[derive(Debug, Clone)]
-struct AxisWeights {
-    start: Vec<usize>,
-    weights: Vec<Vec<f32>>,
-}
-
-impl AxisWeights {
-    fn new(src_len: usize, dst_len: usize) -> Self {
-        let scale = src_len as f64 / dst_len as f64;
-        let mut start = Vec::with_capacity(dst_len);
-        let mut weights = Vec::with_capacity(dst_len);
-        for o in 0..dst_len {
-            let a = o as f64 * scale;
-            let b = (o + 1) as f64 * scale;
-            let first = a.floor() as usize;
-            let last = (b.ceil() as usize).min(src_len);
-            let w: Vec<f32> = (first..last)
-                .map(|s| {
-                    let lo = a.max(s as f64);
-                    let hi = b.min((s + 1) as f64);
-                    ((hi - lo).max(0.0) / scale) as f32
-                })
-                .collect();
-            start.push(first);
-            weights.push(w);
-        }
-        Self { start, weights }
-    }
+/// Integer box bounds along one axis: output `o` averages source `[o * n / m, (o + 1) * n / m)`.
+fn boxes(src_len: usize, dst_len: usize) -> Vec<(usize, usize)> {
+    (0..dst_len)
+        .map(|o| {
+            (
+                o * src_len / dst_len,
+                ((o + 1) * src_len / dst_len).max(o * src_len / dst_len + 1),
+            )
+        })
+        .collect()
 }
 
 /// Turns frames into normalised model inputs without allocating.
@@ -86,10 +68,8 @@ pub struct Preprocessor {
     spec: PreprocessSpec,
     /// 1 = used, per model pixel.
     mask: Option<Vec<u8>>,
-    rows: AxisWeights,
-    cols: AxisWeights,
-    /// Vertical pass result: model rows x crop width.
-    tmp: Vec<f32>,
+    rows: Vec<(usize, usize)>,
+    cols: Vec<(usize, usize)>,
     /// u8 -> normalised value.
     lut: [f32; 256],
 }
@@ -109,9 +89,8 @@ impl Preprocessor {
             *l = ((v as f64 / 255.0 - image.mean) / image.std) as f32;
         }
         Self {
-            rows: AxisWeights::new(ch, spec.output_height),
-            cols: AxisWeights::new(cw, spec.output_width),
-            tmp: vec![0.0; spec.output_height * cw],
+            rows: boxes(ch, spec.output_height),
+            cols: boxes(cw, spec.output_width),
             spec: spec.clone(),
             mask,
             lut,
@@ -167,25 +146,19 @@ impl Preprocessor {
         if (frame.width, frame.height) != (self.spec.source_width, self.spec.source_height) {
             return Err(self.size_error(frame));
         }
-        let [cx, cy, cw, _] = self.spec.crop;
-        // Vertical pass: model rows x crop columns.
-        for (oy, (&s0, ws)) in self.rows.start.iter().zip(&self.rows.weights).enumerate() {
-            let dst = &mut self.tmp[oy * cw..(oy + 1) * cw];
-            dst.fill(0.0);
-            for (k, &w) in ws.iter().enumerate() {
-                let r0 = (cy + s0 + k) * frame.stride + cx;
-                let src = &frame.pixels[r0..r0 + cw];
-                for (d, &p) in dst.iter_mut().zip(src) {
-                    *d += w * p as f32;
+        let [cx, cy, _, _] = self.spec.crop;
+        for (oy, &(y0, y1)) in self.rows.iter().enumerate() {
+            for (ox, &(x0, x1)) in self.cols.iter().enumerate() {
+                let mut sum = 0u32;
+                for y in y0..y1 {
+                    let r = (cy + y) * frame.stride + cx;
+                    sum += frame.pixels[r + x0..r + x1]
+                        .iter()
+                        .map(|&p| u32::from(p))
+                        .sum::<u32>();
                 }
-            }
-        }
-        // Horizontal pass, rounding to u8 as the collector stores the images.
-        for oy in 0..mh {
-            let src = &self.tmp[oy * cw..(oy + 1) * cw];
-            for (ox, (&s0, ws)) in self.cols.start.iter().zip(&self.cols.weights).enumerate() {
-                let v: f32 = ws.iter().zip(&src[s0..]).map(|(w, p)| w * p).sum();
-                let q = v.round().clamp(0.0, 255.0) as u8;
+                let count = ((y1 - y0) * (x1 - x0)) as u32;
+                let q = ((sum + count / 2) / count) as u8;
                 out[oy * mw + ox] = self.lut[self.masked(oy * mw + ox, q) as usize];
             }
         }
@@ -225,7 +198,7 @@ mod tests {
     }
 
     #[test]
-    fn area_resize_of_constant_is_constant_and_mask_applies() {
+    fn box_resize_of_constant_is_constant_and_mask_applies() {
         let (p, i) = spec();
         let mut mask = vec![1u8; 9];
         mask[4] = 0;
@@ -241,18 +214,22 @@ mod tests {
     }
 
     #[test]
-    fn area_resize_averages_the_footprint() {
+    fn box_resize_matches_the_collector() {
         let (p, i) = spec();
         let mut pre = Preprocessor::new(&p, &i, None);
-        // Left half of the crop 0, right half 240: the middle column straddles both.
+        // Crop columns 2..10 (8 wide) into 3: integer boxes [0,2) [2,5) [5,8) of the crop.
+        // Crop column c has value 30 * c; rows are identical.
         let px: Vec<u8> = (0..12 * 8)
-            .map(|k| if k % 12 >= 6 { 240 } else { 0 })
+            .map(|k| (30 * (k % 12 - 2).max(0)) as u8)
             .collect();
         let mut out = vec![0f32; 9];
         pre.run(&Frame::new(12, 8, &px), &mut out).expect("frame");
-        assert!(out[0].abs() < 1e-3);
-        assert!((out[1] - 120.0).abs() < 1e-3, "{}", out[1]);
-        assert!((out[2] - 240.0).abs() < 1e-3);
+        // (0 + 30) / 2 = 15; (60 + 90 + 120) / 3 = 90; (150 + 180 + 210) / 3 = 180.
+        assert_eq!(&out[..3], &[15.0, 90.0, 180.0]);
+        // Rounding: (sum + count / 2) / count in integers.
+        assert_eq!(boxes(480, 128)[0], (0, 3));
+        assert_eq!(boxes(480, 128)[1], (3, 7));
+        assert_eq!(boxes(480, 128)[127], (476, 480));
     }
 
     #[test]

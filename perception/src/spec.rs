@@ -36,7 +36,7 @@ pub struct AffineSpec {
     pub std: [[f64; 6]; 2],
 }
 
-/// How a camera frame becomes the model input: crop, area resize, ROI mask.
+/// How a camera frame becomes the model input: crop, box downsampling, ROI mask.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct PreprocessSpec {
     pub source_width: usize,

@@ -1,0 +1,241 @@
+//! `vservo bench infer`: per-frame latency of the shipped model with tract, against onnxruntime.
+//!
+//! Times, on the same model files and thread count:
+//! - tract per frame, target cached: a model-size Mono8 frame -> ROI mask and normalisation ->
+//!   `encoder.onnx` -> `head.onnx` with the cached target features (what the perception process runs);
+//! - the same from a 640x480 camera frame (adds crop and area resize);
+//! - tract on `full.onnx` (both branches every frame), for comparison;
+//! - onnxruntime (PyPI, from `.venv`) on the same per-frame work and the full graph, run as a
+//!   subprocess (`training/ort_bench.py`) in the same invocation.
+//!
+//! `--json FILE` writes `{"threads", "tract": {"per_frame", "per_frame_camera", "full"},
+//! "onnxruntime": {"per_frame", "full"}, "ratio_p50"}` with `p50_ms`, `p99_ms`, `mean_ms`, `n` each;
+//! `ratio_p50` is tract / onnxruntime per-frame p50.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Args as ClapArgs;
+use perception::model::{Definet, LoadOptions};
+use perception::preprocess::Frame;
+use serde_json::{Value, json};
+
+/// Budget of one frame at 60 fps.
+const FRAME_BUDGET_MS: f64 = 1000.0 / 60.0;
+
+#[derive(Debug, ClapArgs)]
+pub struct Args {
+    /// Model folder (encoder.onnx, head.onnx, full.onnx).
+    #[arg(long, default_value = "models/definet-small")]
+    pub model: PathBuf,
+    /// Threads for both runtimes (tract uses more than one only when built with perception's
+    /// `multithread` feature).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Timed frames per configuration.
+    #[arg(long, default_value_t = 1000)]
+    pub iters: usize,
+    /// Untimed frames before timing.
+    #[arg(long, default_value_t = 100)]
+    pub warmup: usize,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Python with onnxruntime (set up by training/train.sh).
+    #[arg(long, default_value = ".venv/bin/python")]
+    pub python: PathBuf,
+    /// Skip the onnxruntime side.
+    #[arg(long)]
+    pub no_ort: bool,
+}
+
+fn stats(mut ns: Vec<u64>) -> Value {
+    ns.sort_unstable();
+    let n = ns.len();
+    let pct = |p: f64| ns[((p / 100.0) * (n - 1) as f64).round() as usize] as f64 / 1e6;
+    let mean = ns.iter().sum::<u64>() as f64 / n as f64 / 1e6;
+    json!({"p50_ms": pct(50.0), "p99_ms": pct(99.0), "mean_ms": mean, "n": n})
+}
+
+fn time<F: FnMut() -> anyhow::Result<()>>(
+    warmup: usize,
+    iters: usize,
+    mut f: F,
+) -> anyhow::Result<Value> {
+    for _ in 0..warmup {
+        f()?;
+    }
+    let mut ns = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let t = Instant::now();
+        f()?;
+        ns.push(t.elapsed().as_nanos() as u64);
+    }
+    Ok(stats(ns))
+}
+
+/// A deterministic pseudo-random Mono8 image (content does not change a CNN's latency).
+fn noise(w: usize, h: usize, seed: u64) -> Vec<u8> {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    (0..w * h)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 24) as u8
+        })
+        .collect()
+}
+
+fn ort(args: &Args) -> anyhow::Result<Value> {
+    let script = PathBuf::from("training/ort_bench.py");
+    if !args.python.exists() || !script.exists() {
+        bail!(
+            "{} or {} not found: run from the repository root after training/train.sh set up .venv, or pass --no-ort",
+            args.python.display(),
+            script.display()
+        );
+    }
+    let out = Command::new(&args.python)
+        .arg(&script)
+        .arg("--model")
+        .arg(&args.model)
+        .args(["--threads", &args.threads.to_string()])
+        .args(["--iters", &args.iters.to_string()])
+        .args(["--warmup", &args.warmup.to_string()])
+        .env("OMP_NUM_THREADS", args.threads.to_string())
+        .output()
+        .with_context(|| format!("running {}", args.python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "training/ort_bench.py failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    serde_json::from_slice(&out.stdout).context("training/ort_bench.py printed no JSON")
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.iters == 0 {
+        bail!("--iters is 0, expected at least 1");
+    }
+    let mut net = Definet::load(
+        &args.model,
+        &LoadOptions {
+            full: true,
+            threads: args.threads,
+        },
+    )
+    .with_context(|| format!("--model {}", args.model.display()))?;
+    let tract_threads = if perception::MULTITHREAD {
+        args.threads
+    } else {
+        1
+    };
+    let [_, _, h, w] = net.spec().image.shape;
+    let p = net.spec().preprocess.clone();
+    let target = noise(w, h, 1);
+    let current = noise(w, h, 2);
+    let camera = noise(p.source_width, p.source_height, 3);
+    net.set_target(&Frame::new(w, h, &target))?;
+    let poses = net.spec().poses.reference;
+    let forces = [[0.0, 0.0, -5.0, 0.0, 0.0, 0.0]; 2];
+    let frame = Frame::new(w, h, &current);
+    let cam = Frame::new(p.source_width, p.source_height, &camera);
+    let per_frame = time(args.warmup, args.iters, || {
+        net.infer(&frame, &poses, &forces)?;
+        Ok(())
+    })?;
+    let per_frame_camera = time(args.warmup, args.iters, || {
+        net.infer(&cam, &poses, &forces)?;
+        Ok(())
+    })?;
+    let full = if net.has_full() {
+        time(args.warmup, args.iters, || {
+            net.infer_full(&frame, &poses, &forces)?;
+            Ok(())
+        })?
+    } else {
+        Value::Null
+    };
+    let ort = if args.no_ort {
+        Value::Null
+    } else {
+        ort(&args)?
+    };
+    let ratio = match (
+        per_frame["p50_ms"].as_f64(),
+        ort["per_frame"]["p50_ms"].as_f64(),
+    ) {
+        (Some(t), Some(o)) if o > 0.0 => json!(t / o),
+        _ => Value::Null,
+    };
+    let report = json!({
+        "model": args.model.display().to_string(),
+        "model_id": format!("{:#018x}", net.model_id()),
+        "input": [w, h],
+        "threads": args.threads,
+        "tract_threads": tract_threads,
+        "tract": {"per_frame": per_frame, "per_frame_camera": per_frame_camera, "full": full},
+        "onnxruntime": ort,
+        "ratio_p50": ratio,
+    });
+    println!(
+        "model {} ({}), input {w}x{h}, threads {} (tract uses {tract_threads}), {} frames after {} warm-up",
+        args.model.display(),
+        report["model_id"].as_str().unwrap_or("?"),
+        args.threads,
+        args.iters,
+        args.warmup
+    );
+    println!(
+        "{:<44} {:>9} {:>9} {:>9}",
+        "", "p50 ms", "p99 ms", "mean ms"
+    );
+    let rows = [
+        (
+            "tract per frame (target cached)",
+            &report["tract"]["per_frame"],
+        ),
+        (
+            "tract per frame from 640x480 (crop+resize)",
+            &report["tract"]["per_frame_camera"],
+        ),
+        ("tract full graph", &report["tract"]["full"]),
+        (
+            "onnxruntime per frame (target cached)",
+            &report["onnxruntime"]["per_frame"],
+        ),
+        ("onnxruntime full graph", &report["onnxruntime"]["full"]),
+    ];
+    for (name, v) in rows {
+        if let (Some(a), Some(b), Some(c)) = (
+            v["p50_ms"].as_f64(),
+            v["p99_ms"].as_f64(),
+            v["mean_ms"].as_f64(),
+        ) {
+            println!("{name:<44} {a:>9.3} {b:>9.3} {c:>9.3}");
+        }
+    }
+    if let Some(r) = ratio.as_f64() {
+        println!("tract / onnxruntime per-frame p50: {r:.2}");
+    }
+    if let Some(p99) = report["tract"]["per_frame"]["p99_ms"].as_f64() {
+        let verdict = if p99 < FRAME_BUDGET_MS {
+            "within"
+        } else {
+            "OVER"
+        };
+        println!(
+            "tract per-frame p99 {p99:.3} ms: {verdict} the 60 fps budget of {FRAME_BUDGET_MS:.1} ms"
+        );
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("--json {}", path.display()))?;
+    }
+    Ok(())
+}
