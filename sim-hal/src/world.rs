@@ -22,7 +22,7 @@
 //! ([`World::pose_error_base`]) as an oracle, and data collection takes its labels here.
 //!
 //! # Camera clock
-//! Frames are due at `k * 1e9 / camera_fps` ns of simulated time. A renderer (never the hard
+//! Frames are due at `start_time_ns + k * 1e9 / camera_fps` ns of simulated time. A renderer (never the hard
 //! loop) polls [`World::take_camera_tick`] after each step and renders the world's state
 //! when it returns a tick.
 
@@ -57,6 +57,11 @@ pub struct WorldConfig {
     /// Initial joint positions (A, B); `None` puts both arms at their reference poses
     /// (pads down on the flat cloth).
     pub initial_q_rad: Option<[Joints; NUM_ARMS]>,
+    /// Simulated time at construction, ns: every stamp the world produces (bus inputs,
+    /// camera ticks) is `start_time_ns + elapsed`. 0 in lockstep; a real-time world process
+    /// sets it to its `CLOCK_MONOTONIC` reading at start, so that its stamps share the
+    /// controller's clock.
+    pub start_time_ns: u64,
 }
 
 impl Default for WorldConfig {
@@ -72,6 +77,7 @@ impl Default for WorldConfig {
             ft: FtParams::default(),
             camera_fps: 60,
             initial_q_rad: None,
+            start_time_ns: 0,
         }
     }
 }
@@ -120,7 +126,8 @@ pub struct World<C: ContactModel = Cloth> {
     flange_cell: [Isometry3<f64>; NUM_ARMS],
     true_wrench: [[f64; 6]; NUM_ARMS],
     external_force_cell: [[f64; 3]; NUM_ARMS],
-    time_ns: u64,
+    /// Simulated time since construction, ns.
+    elapsed_ns: u64,
     cycle: u64,
     last_seq: Option<u64>,
     camera_next: u64,
@@ -210,7 +217,7 @@ impl<C: ContactModel> World<C> {
             flange_cell: [Isometry3::identity(); NUM_ARMS],
             true_wrench: [[0.0; 6]; NUM_ARMS],
             external_force_cell: [[0.0; 3]; NUM_ARMS],
-            time_ns: 0,
+            elapsed_ns: 0,
             cycle: 0,
             last_seq: None,
             camera_next: 0,
@@ -245,7 +252,7 @@ impl<C: ContactModel> World<C> {
             self.true_wrench[a] = [f_s.x, f_s.y, f_s.z, t_s.x, t_s.y, t_s.z];
             self.ft[a].sample(&self.true_wrench[a]);
         }
-        self.time_ns += self.cfg.period_ns;
+        self.elapsed_ns += self.cfg.period_ns;
         self.cycle += 1;
     }
 
@@ -253,7 +260,7 @@ impl<C: ContactModel> World<C> {
     pub fn sample(&self, inputs: &mut BusInputs) {
         inputs.schema_version = SCHEMA_VERSION;
         inputs.applied_seq = self.last_seq.unwrap_or(0);
-        inputs.stamp_ns = self.time_ns;
+        inputs.stamp_ns = self.time_ns();
         for a in 0..NUM_ARMS {
             for j in 0..NUM_JOINTS {
                 inputs.drives[a][j] = self.drives[a][j].input();
@@ -287,26 +294,26 @@ impl<C: ContactModel> World<C> {
         }
         let fps = u128::from(self.cfg.camera_fps);
         // Newest frame k with k * 1e9 / fps <= now.
-        let k = (u128::from(self.time_ns) * fps / 1_000_000_000) as u64;
+        let k = (u128::from(self.elapsed_ns) * fps / 1_000_000_000) as u64;
         self.camera_next = k + 1;
         Some(CameraTick {
             seq: k,
-            stamp_ns: self.frame_stamp_ns(k),
+            stamp_ns: self.cfg.start_time_ns + self.frame_elapsed_ns(k),
         })
     }
 
     /// True when a camera frame is due at the current simulated time.
     pub fn camera_due(&self) -> bool {
-        self.time_ns >= self.frame_stamp_ns(self.camera_next)
+        self.elapsed_ns >= self.frame_elapsed_ns(self.camera_next)
     }
 
-    fn frame_stamp_ns(&self, k: u64) -> u64 {
+    fn frame_elapsed_ns(&self, k: u64) -> u64 {
         (u128::from(k) * 1_000_000_000 / u128::from(self.cfg.camera_fps)) as u64
     }
 
-    /// Simulated time, ns.
+    /// Simulated time, ns (`start_time_ns` + elapsed).
     pub fn time_ns(&self) -> u64 {
-        self.time_ns
+        self.cfg.start_time_ns + self.elapsed_ns
     }
 
     /// Steps taken.
@@ -508,6 +515,27 @@ mod tests {
         assert_eq!(ticks[60].stamp_ns, 1_000_000_000);
         assert!(ticks.windows(2).all(|p| p[1].seq == p[0].seq + 1));
         assert!(!w.camera_due());
+    }
+
+    #[test]
+    fn stamps_start_at_the_configured_origin() {
+        let t0 = 5_000_000_123;
+        let cfg = WorldConfig {
+            start_time_ns: t0,
+            ..WorldConfig::default()
+        };
+        let mut w = World::with_spring_contact(cfg).expect("world");
+        assert_eq!(w.take_camera_tick().map(|t| t.stamp_ns), Some(t0));
+        for _ in 0..17 {
+            w.step(None);
+        }
+        let mut inputs = BusInputs::new(0, 0);
+        w.sample(&mut inputs);
+        assert_eq!(inputs.stamp_ns, t0 + 17_000_000);
+        assert_eq!(
+            w.take_camera_tick().map(|t| t.stamp_ns),
+            Some(t0 + 16_666_666)
+        );
     }
 
     #[test]
