@@ -13,7 +13,7 @@
 //! ```
 
 use crate::cell::{ArmId, Cell};
-use crate::{CellBus, DriveGroup, Error, ErrorKind, ForceTorqueSensor, PowerRequest};
+use crate::{Camera, CellBus, DriveGroup, Error, ErrorKind, ForceTorqueSensor, PowerRequest};
 use ipc_types::{DriveState, NUM_JOINTS};
 
 /// A violated contract: what was checked and what was seen.
@@ -279,4 +279,97 @@ pub fn force_torque<B: CellBus>(
         }
     }
     Ok(())
+}
+
+/// The [`Camera`] contract: a buffer smaller than `frame_len` bytes is refused with
+/// [`ErrorKind::InvalidInput`]; after each `advance` (whatever makes the next frame exist:
+/// stepping a simulator, waiting on a device) one new frame comes back with a strictly larger
+/// `seq` and stamp and `width * height <= frame_len`; asking again before the next `advance`
+/// returns `None`. Runs `frames` rounds.
+///
+/// # Errors
+/// The first violated contract.
+pub fn camera<C: Camera>(
+    cam: &mut C,
+    frame_len: usize,
+    frames: usize,
+    mut advance: impl FnMut(&mut C),
+) -> Result<(), Failure> {
+    let mut small = vec![0u8; frame_len.saturating_sub(1)];
+    advance(cam);
+    match cam.try_frame(&mut small) {
+        Err(e) if e.kind() == ErrorKind::InvalidInput => {}
+        other => return fail("small buffer refused", format!("{other:?}")),
+    }
+    let mut buf = vec![0u8; frame_len];
+    let mut last: Option<crate::FrameMeta> = None;
+    for round in 0..frames {
+        if round > 0 {
+            advance(cam);
+        }
+        let meta = match cam.try_frame(&mut buf) {
+            Ok(Some(m)) => m,
+            other => return fail("a frame after advance", format!("round {round}: {other:?}")),
+        };
+        if (meta.width as usize) * (meta.height as usize) > frame_len {
+            return fail("frame fits the buffer", format!("{meta:?} > {frame_len} B"));
+        }
+        if let Some(prev) = last
+            && (meta.seq <= prev.seq || meta.stamp_ns <= prev.stamp_ns)
+        {
+            return fail("seq and stamp increase", format!("{meta:?} after {prev:?}"));
+        }
+        match cam.try_frame(&mut buf) {
+            Ok(None) => {}
+            other => return fail("no frame twice", format!("round {round}: {other:?}")),
+        }
+        last = Some(meta);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::FrameMeta;
+
+    /// A camera that makes one 4 x 3 frame per `tick`.
+    #[derive(Debug, Default)]
+    struct Fake {
+        produced: u64,
+        taken: u64,
+    }
+
+    impl Camera for Fake {
+        type Error = ErrorKind;
+        fn try_frame(&mut self, buf: &mut [u8]) -> Result<Option<FrameMeta>, ErrorKind> {
+            if buf.len() < 12 {
+                return Err(ErrorKind::InvalidInput);
+            }
+            if self.taken == self.produced {
+                return Ok(None);
+            }
+            self.taken = self.produced;
+            buf[..12].fill(7);
+            Ok(Some(FrameMeta {
+                width: 4,
+                height: 3,
+                seq: self.produced,
+                stamp_ns: self.produced * 16_666_667,
+            }))
+        }
+    }
+
+    #[test]
+    fn fake_camera_passes() {
+        let mut cam = Fake::default();
+        camera(&mut cam, 12, 5, |c| c.produced += 1).expect("conformance");
+    }
+
+    #[test]
+    fn a_camera_without_new_frames_fails() {
+        let mut stuck = Fake::default();
+        let err = camera(&mut stuck, 12, 3, |_| {}).expect_err("no frames");
+        assert_eq!(err.check, "a frame after advance");
+    }
 }
