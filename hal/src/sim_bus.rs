@@ -10,7 +10,8 @@
 //!   (bounded) for the inputs that answer *these* outputs (`applied_seq >= outputs.seq`).
 //!   Deterministic across processes, as long as both keep up.
 //! - [`SyncMode::Latest`]: the world runs on its own wall clock; `exchange` takes the newest
-//!   inputs stamped later than the last ones it returned, waiting at most the budget.
+//!   inputs without waiting and keeps the last ones when nothing new came; the budget is how
+//!   long the cell may stay silent before it counts as lost.
 //!
 //! In both modes a missing answer is [`ErrorKind::Timeout`] and leaves `inputs` unchanged.
 //! The wait spins on `receive` with `yield_now` and reads `Instant::now()`; give it a budget
@@ -63,6 +64,8 @@ pub struct SimBusClient {
     mode: SyncMode,
     wait: Duration,
     last_stamp_ns: Option<u64>,
+    /// When fresh inputs last arrived ([`SyncMode::Latest`]).
+    last_fresh_at: Option<Instant>,
 }
 
 impl core::fmt::Debug for SimBusClient {
@@ -100,6 +103,7 @@ impl SimBusClient {
             mode,
             wait,
             last_stamp_ns: None,
+            last_fresh_at: None,
         })
     }
 
@@ -107,6 +111,32 @@ impl SimBusClient {
         match self.mode {
             SyncMode::Lockstep => inputs.applied_seq >= outputs.seq,
             SyncMode::Latest => self.last_stamp_ns.is_none_or(|s| inputs.stamp_ns > s),
+        }
+    }
+}
+
+impl SimBusClient {
+    /// [`SyncMode::Latest`]: a free-running cell, read as a fieldbus is read. The newest inputs
+    /// are taken without waiting; a cycle with nothing new keeps the last inputs (the two
+    /// clocks drift against each other, so some cycles see no new sample); only when nothing
+    /// new has arrived for the whole budget is the cell lost ([`SimBusError::Timeout`]).
+    fn exchange_latest(&mut self, inputs: &mut BusInputs) -> Result<(), SimBusError> {
+        let now = Instant::now();
+        if let Some(sample) = node::newest(&self.subscriber, MAX_DRAIN).map_err(SimBusError::Ipc)?
+            && self.last_stamp_ns.is_none_or(|s| sample.stamp_ns > s)
+        {
+            self.last_stamp_ns = Some(sample.stamp_ns);
+            self.last_fresh_at = Some(now);
+            *inputs = sample;
+            return Ok(());
+        }
+        let _ = self.publisher.update_connections();
+        match self.last_fresh_at {
+            Some(t) if now.duration_since(t) < self.wait => Ok(()),
+            Some(t) => Err(SimBusError::Timeout {
+                waited_ns: u64::try_from(now.duration_since(t).as_nanos()).unwrap_or(u64::MAX),
+            }),
+            None => Err(SimBusError::Timeout { waited_ns: 0 }),
         }
     }
 }
@@ -120,6 +150,9 @@ impl CellBus for SimBusClient {
         inputs: &mut BusInputs,
     ) -> Result<(), SimBusError> {
         node::publish(&self.publisher, outputs).map_err(SimBusError::Ipc)?;
+        if self.mode == SyncMode::Latest {
+            return self.exchange_latest(inputs);
+        }
         let start = Instant::now();
         loop {
             if let Some(sample) =

@@ -1,29 +1,42 @@
 //! `rt-controller`: the hard-loop controller process.
+//!
+//! ```text
+//! rt-controller --config config/sim.toml [--duration SECONDS] [--json FILE] [--prefix NAME]
+//! ```
+//!
+//! Start-up order: load and validate the whole configuration (nothing moves on a bad one),
+//! open every iceoryx2 port and the HAL backend, then apply the real-time settings
+//! (`mlockall` after the shared memory is mapped), then run the loop. At exit it prints the
+//! loop summary and, with `--json`, writes it.
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use clap::Parser;
-use ipc_types::{
-    CommandKind, CommandReply, ControllerMode, ControllerStatus, RejectReason, RobotState,
-};
+use hal::sim_bus::{SimBusClient, SyncMode};
+use rt_controller::config::{BackendName, Config, SimMode};
+use rt_controller::controller::Controller;
+use rt_controller::hal_io::HalCell;
 use rt_controller::ipc::ControllerIpc;
+use rt_controller::ipc_io::IpcMessages;
+use rt_controller::runner::{self, MonotonicClock, NoHook, RunLimits, Runner};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Debug, Parser)]
 #[command(name = "rt-controller", version, about = "vservo hard-loop controller")]
 struct Args {
-    /// Controller configuration (TOML).
+    /// Controller configuration (TOML); `config/sim.toml` serves the simulated cell.
     #[arg(long)]
-    config: Option<std::path::PathBuf>,
-    /// Stop after this many seconds (default: run until SIGINT/SIGTERM or a Shutdown command).
+    config: PathBuf,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM or a Shutdown command).
     #[arg(long)]
     duration: Option<f64>,
+    /// Write the exit summary as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
     /// iceoryx2 prefix of the process group (tests give each test its own).
     #[arg(long)]
     prefix: Option<String>,
-    /// Loop rate in Hz.
-    #[arg(long, default_value_t = 1000.0)]
-    rate_hz: f64,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -41,89 +54,83 @@ fn install_signal_handlers() {
     }
 }
 
-/// A correction older than this means perception is gone or stuck.
-const PERCEPTION_STALE: Duration = Duration::from_millis(100);
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    if let Some(d) = args.duration
+        && !(d > 0.0 && d.is_finite())
+    {
+        bail!("--duration: {d} is not a duration; expected seconds > 0");
+    }
+    // Everything is checked before any port opens or any drive is enabled.
+    let config = Config::load(&args.config)?;
+    let params = config.params();
     install_signal_handlers();
+
     let ipc = ControllerIpc::open(args.prefix.as_deref()).context("rt-controller: opening IPC")?;
+    let bus = match config.hal.backend {
+        BackendName::Sim => {
+            let sim = config
+                .hal
+                .sim
+                .as_ref()
+                .context("hal.sim is required with backend = \"sim\"")?;
+            let (mode, wait) = match sim.mode {
+                // The world process runs on its own wall clock: take the newest inputs each
+                // cycle; five periods without new ones and the cell counts as lost.
+                SimMode::Bus => (SyncMode::Latest, Duration::from_nanos(5 * params.period_ns)),
+                // The world process steps once per outputs: wait for the answer.
+                SimMode::Lockstep => (SyncMode::Lockstep, Duration::from_nanos(params.period_ns)),
+            };
+            let iox = ipc_types::node::config(args.prefix.as_deref())?;
+            SimBusClient::open(&iox, "vservo-rt-controller-bus", mode, wait)
+                .context("rt-controller: opening the sim bus")?
+        }
+        BackendName::Ethercat | BackendName::Canopen => {
+            bail!(
+                "{}: hal.backend = {:?} is not built into this binary yet; expected \"sim\"",
+                args.config.display(),
+                config.hal.backend
+            )
+        }
+    };
     eprintln!(
-        "rt-controller: services open, schema version {}",
+        "rt-controller: {} at {} Hz, schema version {}",
+        args.config.display(),
+        config.rate_hz,
         ipc_types::SCHEMA_VERSION
     );
-
-    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
-    let start = Instant::now();
-    let end = args.duration.map(|d| start + Duration::from_secs_f64(d));
-    let mut deadline = start;
-    let mut seq = 0u64;
-    let mut status = ControllerStatus::new(0, 0);
-    let mut last_correction: Option<Instant> = None;
-    let mut perception_alive = false;
-    let mut shutdown = false;
-
-    while !STOP.load(Ordering::Relaxed) && !shutdown && end.is_none_or(|e| Instant::now() < e) {
-        deadline += period;
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        } else {
-            status.overruns += 1;
-            // Skip ahead rather than burst.
-            while deadline + period < now {
-                deadline += period;
-            }
-        }
-        let stamp_ns = start.elapsed().as_nanos() as u64;
-        seq += 1;
-
-        if let Some(c) = ipc.newest_correction()? {
-            status.correction_seq = c.seq;
-            status.corrections_received += 1;
-            last_correction = Some(Instant::now());
-            if !perception_alive {
-                eprintln!("rt-controller: corrections arriving (seq {})", c.seq);
-                perception_alive = true;
-            }
-        }
-        let age = last_correction.map(|t| t.elapsed());
-        status.correction_age_ns = age.map_or(u64::MAX, |a| a.as_nanos() as u64);
-        if perception_alive && age.is_some_and(|a| a > PERCEPTION_STALE) {
-            eprintln!("rt-controller: no correction for {PERCEPTION_STALE:?}: perception stale");
-            perception_alive = false;
-        }
-
-        ipc.serve_commands(|cmd| {
-            let mode = ControllerMode::Idle as u8;
-            if cmd.schema_version != ipc_types::SCHEMA_VERSION {
-                return CommandReply::new(cmd.seq, false, mode, RejectReason::SchemaMismatch);
-            }
-            match CommandKind::from_code(cmd.kind) {
-                Some(CommandKind::Ping) => {
-                    CommandReply::new(cmd.seq, true, mode, RejectReason::None)
-                }
-                Some(CommandKind::Shutdown) => {
-                    shutdown = true;
-                    CommandReply::new(cmd.seq, true, mode, RejectReason::None)
-                }
-                Some(_) => CommandReply::new(cmd.seq, false, mode, RejectReason::NotReady),
-                None => CommandReply::new(cmd.seq, false, mode, RejectReason::UnknownCode),
-            }
-        })?;
-
-        let state = RobotState::new(seq, stamp_ns);
-        ipc.publish_state(&state)?;
-        if seq % 20 == 0 {
-            status.seq = seq / 20;
-            status.stamp_ns = stamp_ns;
-            status.cycles = seq;
-            ipc.publish_status(&status)?;
-        }
+    let rt = runner::apply_rt(&config.rt);
+    for line in &rt.applied {
+        eprintln!("rt-controller: real-time: {line}");
     }
-    eprintln!(
-        "rt-controller: stopped after {seq} cycles, {} overruns, {} corrections received",
-        status.overruns, status.corrections_received
+    for line in &rt.not_applied {
+        eprintln!("rt-controller: real-time: {line}");
+    }
+    runner::prefault_stack();
+
+    let limits = RunLimits {
+        max_duration_ns: args.duration.map_or(u64::MAX, |d| (d * 1e9) as u64),
+        status_every: (config.rate_hz / 50).max(1) as u64,
+        ..RunLimits::default()
+    };
+    let mut runner = Runner::new(
+        Controller::new(params),
+        MonotonicClock,
+        HalCell::new(bus),
+        IpcMessages::new(ipc),
+        NoHook,
     );
+    runner.run(&limits, &STOP);
+
+    let summary = runner.summary();
+    eprint!("rt-controller: {}", summary.to_text());
+    eprintln!(
+        "rt-controller: {} HAL exchange errors, {} IPC errors",
+        runner.cell.exchange_errors, runner.messages.errors
+    );
+    if let Some(path) = &args.json {
+        std::fs::write(path, summary.to_json()? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

@@ -179,20 +179,30 @@ fn real_time_world_serves_a_latest_mode_client() {
     )
     .expect("client");
     let mut cell = Cell::new(bus);
+    // The world is free-running: each exchange takes the newest inputs without waiting, so a
+    // cycle may see the same inputs again, never older ones.
     let mut last = 0;
-    for k in 0..200u64 {
-        if k == 1 {
+    let mut fresh = 0;
+    let mut k = 0u64;
+    while fresh < 200 {
+        k += 1;
+        thread::sleep(Duration::from_micros(500));
+        match cell.exchange(k) {
+            Ok(()) => {}
+            // Until the world's first inputs arrive, the cell has never been heard from.
+            Err(_) if last == 0 => continue,
+            Err(e) => panic!("the real-time world went silent: {e:?}"),
+        }
+        if fresh == 1 {
             cell.arm(ArmId::A)
                 .request_power(PowerRequest::Enable)
                 .expect("stage");
         }
-        cell.exchange(k)
-            .expect("fresh inputs from the real-time world");
         let stamp = cell.inputs().stamp_ns;
-        assert!(
-            stamp > last,
-            "stamps strictly increase: {stamp} after {last}"
-        );
+        assert!(stamp >= last, "stamps never go back: {stamp} after {last}");
+        if stamp > last {
+            fresh += 1;
+        }
         last = stamp;
     }
     assert_eq!(

@@ -6,9 +6,12 @@
 //! render thread (never in the stepping loop) straight into a loaned shared-memory frame, and
 //! at 100 Hz it publishes the ground truth (`SimTruth`) that only a simulator has.
 //!
-//! Stamps are `CLOCK_MONOTONIC` nanoseconds: simulated time plus the monotonic time at start
-//! plus the periods the pacer had to skip, so the controller's, perception's and the world's
-//! stamps share one clock.
+//! Stamps are `CLOCK_MONOTONIC` nanoseconds read when the inputs are sampled, as a real drive
+//! bus and a real camera driver stamp theirs, so the controller's, perception's and the
+//! world's stamps share one clock. (`SimBusServer` stamps simulated time instead, which is
+//! right in lockstep, where there is no wall clock.) When a step runs long the pacer skips the
+//! missed periods instead of bursting through them, so simulated time may lag wall time; the
+//! exit line reports by how many periods.
 
 use anyhow::{Context, bail};
 use clap::Parser;
@@ -125,24 +128,24 @@ fn main() -> anyhow::Result<()> {
         .spawn(move || render_loop(camera, prefix, job_rx, free_tx))
         .context("starting the render thread")?;
 
-    let t0 = monotonic_ns();
     let mut pacer = Pacer::new(Duration::from_nanos(period_ns));
-    let mut skipped_ns = 0u64;
     let mut inputs = BusInputs::new(0, 0);
     let mut dropped_frames = 0u64;
     let mut truth_seq = 0u64;
-    let end_ns = args.duration.map(|d| (d * 1e9) as u64);
+    let truth_every = u64::from((args.rate_hz / 100).max(1));
+    let end = args
+        .duration
+        .map(|d| std::time::Instant::now() + Duration::from_secs_f64(d));
     eprintln!(
         "sim-world: running at {} Hz, seed {}",
         args.rate_hz, args.seed
     );
 
-    while !STOP.load(Ordering::Relaxed) && end_ns.is_none_or(|e| world.time_ns() + skipped_ns < e) {
-        let tick = pacer.wait();
-        skipped_ns += tick.skipped * period_ns;
+    while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
+        pacer.wait();
         let outputs = node::newest(&outputs_rx, 4)?;
         world.step(outputs.as_ref());
-        let stamp_ns = t0 + world.time_ns() + skipped_ns;
+        let stamp_ns = monotonic_ns();
         world.sample(&mut inputs);
         inputs.stamp_ns = stamp_ns;
         node::publish(&inputs_tx, &inputs)?;
@@ -161,7 +164,7 @@ fn main() -> anyhow::Result<()> {
                 Err(_) => dropped_frames += 1,
             }
         }
-        if world.cycle() % u64::from((args.rate_hz / 100).max(1)) == 0 {
+        if world.cycle() % truth_every == 0 {
             truth_seq += 1;
             let mut truth = SimTruth::new(truth_seq, stamp_ns);
             for arm in hal::cell::ArmId::ALL {

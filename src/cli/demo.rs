@@ -1,41 +1,81 @@
-//! `vservo demo`: the main job.
+//! `vservo demo`: the main job, one closed-loop episode of the real processes in real time.
 //!
-//! Today it starts the two real processes (rt-controller and perception) in their own iceoryx2
-//! process group, plays the camera itself with synthetic frames at 60 Hz, and prints once a
-//! second what the controller reports: cycles, overruns, corrections received from perception
-//! and their age. The closed-loop episode (simulated world process, target capture, servoing,
-//! report folder) replaces the synthetic camera when the world process lands.
+//! It starts `sim-world`, `rt-controller` and `perception` as separate processes in their own
+//! iceoryx2 process group, then plays the operator:
+//! 1. arm the controller (drives enabled, holding the reference pose on the flat cloth);
+//! 2. capture the target: perception caches the features of the current (flat) image;
+//! 3. perturb: a PBVS move of each arm to a seeded random pose inside its task space, which
+//!    drags the pressed cloth into wrinkles or tension, then hold;
+//! 4. servo with the CNN law until both arms are within tolerance of the target pose and the
+//!    cloth is flat, held for `--hold` seconds, or until `--timeout`.
+//!
+//! It prints progress once a second and writes a report folder: `trajectories.svg` (x, y, rz
+//! error of each arm over time, the paper's Fig. 7), `ssd.svg` (SSD between target and current
+//! image, Fig. 8e), `target.png`, `error_initial.png` and `error_final.png` (|target - current|,
+//! Fig. 8c/8d), `summary.json`, and `recording.mcap` (every message of the run; Foxglove opens it).
+//! The ground truth comes from the world's `SimTruth`, which the controller never reads.
 
+use crate::cli::operator::{Operator, To, command, servo};
+use crate::report::{images, plots, recording::Recorder};
 use anyhow::{Context, bail};
 use clap::Args as ClapArgs;
-use ipc_types::node;
-use ipc_types::services::{CAMERA_FRAME, CONTROLLER_STATUS};
-use ipc_types::{ControllerMode, ControllerStatus, FrameHeader};
+use hal::kinematics::pose_delta;
+use ipc_types::node::{self, Svc};
+use ipc_types::services::{
+    CAMERA_FRAME, CONTROLLER_STATUS, POSE_CORRECTION, ROBOT_STATE, SIM_TRUTH,
+};
+use ipc_types::{
+    CommandKind, ControllerMode, ControllerStatus, FrameHeader, Pose, PoseCorrection, RobotState,
+    ServoLaw, SimTruth,
+};
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The controller configuration the demo runs on (the shipped default).
+const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
+/// The shipped model folder, in this source tree.
+const SHIPPED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small");
+
 #[derive(Debug, ClapArgs)]
 pub struct Args {
-    /// Seed of the run.
+    /// Seed of the world and of the perturbation.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// How long to run, seconds.
-    #[arg(long, default_value_t = 5.0)]
-    pub duration: f64,
-    /// Directory of the rt-controller and perception binaries (default: beside this one).
+    /// Report folder.
+    #[arg(long, default_value = "demo-report")]
+    pub out: PathBuf,
+    /// Servo time limit, seconds (the paper's Fig. 6 window is 7 s).
+    #[arg(long, default_value_t = 7.0)]
+    pub timeout: f64,
+    /// Converged means within tolerance for this long, seconds.
+    #[arg(long, default_value_t = 0.5)]
+    pub hold: f64,
+    /// Model folder (default: the shipped model).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Directory of the sim-world, rt-controller and perception binaries (default: beside this one).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
 }
 
-/// A child process that is killed and reaped however the demo ends.
+/// Tolerances of a converged episode (issue: 0.5 mm, 0.5 deg, cloth under 1 mm).
+const TOL_MM: f64 = 0.5;
+const TOL_DEG: f64 = 0.5;
+const TOL_HEIGHT_MM: f64 = 1.0;
+/// Half-range of the random perturbation inside the +-5 mm / +-5 deg task space.
+const PERTURB_MM: f64 = 4.0;
+const PERTURB_DEG: f64 = 4.0;
+
+/// A child process, stopped with SIGTERM (then SIGKILL) and reaped however the demo ends.
 struct Managed {
     name: &'static str,
     child: Child,
 }
 
 impl Managed {
-    fn spawn(dir: &Path, name: &'static str, args: &[&str]) -> anyhow::Result<Self> {
+    fn spawn(dir: &Path, name: &'static str, args: &[&str], log: &Path) -> anyhow::Result<Self> {
         let path = dir.join(name);
         if !path.exists() {
             bail!(
@@ -43,9 +83,13 @@ impl Managed {
                 path.display()
             );
         }
+        let log =
+            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let child = Command::new(&path)
             .args(args)
             .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
             .spawn()
             .with_context(|| format!("starting {}", path.display()))?;
         Ok(Self { name, child })
@@ -53,7 +97,10 @@ impl Managed {
 
     fn check_alive(&mut self) -> anyhow::Result<()> {
         if let Some(status) = self.child.try_wait()? {
-            bail!("{} exited early with {status}", self.name);
+            bail!(
+                "{} exited early with {status} (see its log in the report folder)",
+                self.name
+            );
         }
         Ok(())
     }
@@ -61,12 +108,11 @@ impl Managed {
 
 impl Drop for Managed {
     fn drop(&mut self) {
-        // SIGTERM first, so the process can stop its arms and print its summary.
-        // SAFETY: kill(2) on our own child's pid.
+        // SAFETY: kill(2) on our own, not yet reaped child.
         unsafe {
             libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
         }
-        let end = Instant::now() + Duration::from_secs(2);
+        let end = Instant::now() + Duration::from_secs(3);
         while Instant::now() < end {
             if let Ok(Some(_)) = self.child.try_wait() {
                 return;
@@ -78,109 +124,564 @@ impl Drop for Managed {
     }
 }
 
+/// A tiny deterministic generator for the perturbation (SplitMix64).
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        // Uniform in [-1, 1).
+        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+}
+
+/// Per-arm error to the target in the servoed axes: x, y in mm, rz in deg.
+fn servo_error(current: &Pose, target: &Pose) -> [f64; 3] {
+    let d = pose_delta(current, target);
+    [d[0] * 1e3, d[1] * 1e3, d[5].to_degrees()]
+}
+
+fn within(e: &[f64; 3]) -> bool {
+    e[0].abs() <= TOL_MM && e[1].abs() <= TOL_MM && e[2].abs() <= TOL_DEG
+}
+
+/// Every subscription of the demo, with the newest value of each.
+struct Watch {
+    truth: node::Subscriber<SimTruth>,
+    status: node::Subscriber<ControllerStatus>,
+    states: node::Subscriber<RobotState>,
+    corrections: node::Subscriber<PoseCorrection>,
+    frames: iceoryx2::port::subscriber::Subscriber<Svc, [u8], FrameHeader>,
+    last_truth: Option<SimTruth>,
+    last_status: Option<ControllerStatus>,
+    last_correction: Option<PoseCorrection>,
+    frame: Vec<u8>,
+    frame_header: Option<FrameHeader>,
+    recorder: Recorder,
+    last_recorded_frame_ns: u64,
+    _services: (
+        node::PubSub<SimTruth>,
+        node::PubSub<ControllerStatus>,
+        node::PubSub<RobotState>,
+        node::PubSub<PoseCorrection>,
+        node::FrameService,
+    ),
+}
+
+impl Watch {
+    fn open(n: &iceoryx2::prelude::Node<Svc>, recorder: Recorder) -> anyhow::Result<Self> {
+        let truth = node::open_pubsub::<SimTruth>(n, &SIM_TRUTH)?;
+        let status = node::open_pubsub::<ControllerStatus>(n, &CONTROLLER_STATUS)?;
+        let states = node::open_pubsub::<RobotState>(n, &ROBOT_STATE)?;
+        let corrections = node::open_pubsub::<PoseCorrection>(n, &POSE_CORRECTION)?;
+        let frames = node::open_frames(n, &CAMERA_FRAME)?;
+        Ok(Self {
+            truth: node::subscriber(&truth, &SIM_TRUTH, 1)?,
+            status: node::subscriber(&status, &CONTROLLER_STATUS, 1)?,
+            states: node::subscriber(
+                &states,
+                &ROBOT_STATE,
+                ipc_types::services::ROBOT_STATE_MAX_BUFFER,
+            )?,
+            corrections: node::subscriber(&corrections, &POSE_CORRECTION, 1)?,
+            frames: frames
+                .subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?,
+            last_truth: None,
+            last_status: None,
+            last_correction: None,
+            frame: Vec::new(),
+            frame_header: None,
+            recorder,
+            last_recorded_frame_ns: 0,
+            _services: (truth, status, states, corrections, frames),
+        })
+    }
+
+    /// Reads everything pending; records it. Returns whether a new frame arrived.
+    fn poll(&mut self) -> anyhow::Result<bool> {
+        if let Some(t) = node::newest(&self.truth, 4)? {
+            self.last_truth = Some(t);
+        }
+        if let Some(s) = node::newest(&self.status, 4)? {
+            self.recorder.status(&s)?;
+            self.last_status = Some(s);
+        }
+        if let Some(c) = node::newest(&self.corrections, 4)? {
+            self.recorder.correction(&c)?;
+            self.last_correction = Some(c);
+        }
+        while let Some(s) = self
+            .states
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving robot state: {e:?}"))?
+        {
+            self.recorder.robot_state(s.payload())?;
+        }
+        let mut new_frame = false;
+        while let Some(f) = self
+            .frames
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving a frame: {e:?}"))?
+        {
+            let h = *f.user_header();
+            self.frame.clear();
+            self.frame.extend_from_slice(f.payload());
+            self.frame_header = Some(h);
+            new_frame = true;
+        }
+        if new_frame && let Some(h) = self.frame_header {
+            // Frames at 5 Hz keep the recording small; every other message is recorded.
+            if h.stamp_ns >= self.last_recorded_frame_ns + 200_000_000 {
+                self.recorder.image(&h, &self.frame)?;
+                self.last_recorded_frame_ns = h.stamp_ns;
+            }
+        }
+        Ok(new_frame)
+    }
+
+    fn mode(&self) -> Option<ControllerMode> {
+        self.last_status
+            .and_then(|s| ControllerMode::from_code(s.mode))
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct ArmSummary {
+    initial_error: [f64; 3],
+    final_error: [f64; 3],
+    perturbation: [f64; 3],
+}
+
+#[derive(Debug, Serialize)]
+struct Summary {
+    seed: u64,
+    converged: bool,
+    time_to_converge_s: Option<f64>,
+    servo_time_s: f64,
+    error_units: &'static str,
+    arms: [ArmSummary; 2],
+    max_height_mm_initial: f64,
+    max_height_mm_final: f64,
+    ssd_initial: f64,
+    ssd_final: f64,
+    corrections_received: u64,
+    controller_overruns: u64,
+    fault_bits: u32,
+    model: String,
+}
+
+/// Waits, polling every millisecond, until `cond` holds.
+fn wait_for(
+    watch: &mut Watch,
+    procs: &mut [&mut Managed],
+    timeout: Duration,
+    what: &str,
+    mut cond: impl FnMut(&Watch) -> bool,
+) -> anyhow::Result<()> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        watch.poll()?;
+        if cond(watch) {
+            return Ok(());
+        }
+        for p in procs.iter_mut() {
+            p.check_alive()?;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    bail!("timed out after {timeout:?} waiting for {what}")
+}
+
 /// Runs the demo.
 ///
 /// # Errors
-/// When a process cannot be started or dies early.
+/// When a process cannot be started, dies, or refuses a command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if !(args.duration > 0.0 && args.duration.is_finite()) {
-        bail!(
-            "--duration: {} is not a duration; expected seconds > 0",
-            args.duration
-        );
+    for (name, v) in [("--timeout", args.timeout), ("--hold", args.hold)] {
+        if !(v > 0.0 && v.is_finite()) {
+            bail!("{name}: {v} is not a duration; expected seconds > 0");
+        }
     }
-    let dir = match args.bin_dir {
-        Some(d) => d,
+    let dir = match &args.bin_dir {
+        Some(d) => d.clone(),
         None => std::env::current_exe()?
             .parent()
             .context("locating the binaries' directory")?
             .to_path_buf(),
     };
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(SHIPPED_MODEL));
+    if !model.join("encoder.onnx").exists() {
+        bail!(
+            "--model: {} holds no encoder.onnx; expected a model folder",
+            model.display()
+        );
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let config_path = args.out.join("controller.toml");
+    std::fs::write(&config_path, CONTROLLER_CONFIG)?;
+
     let prefix = format!("vservo_demo_{}", std::process::id());
     let config = node::config(Some(&prefix))?;
     let n = node::create_node("vservo-demo", &config)?;
-    let frame_service = node::open_frames(&n, &CAMERA_FRAME)?;
-    let frames = frame_service
-        .publisher_builder()
-        .initial_max_slice_len(640 * 480)
-        .create()
-        .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
-    let status_service = node::open_pubsub::<ControllerStatus>(&n, &CONTROLLER_STATUS)?;
-    let status_rx = node::subscriber(&status_service, &CONTROLLER_STATUS, 1)?;
+    let recorder = Recorder::create(&args.out.join("recording.mcap"))?;
+    let mut watch = Watch::open(&n, recorder)?;
+    let mut operator = Operator::open(&n)?;
 
-    let secs = format!("{}", args.duration + 2.0);
+    let seed = args.seed.to_string();
+    let config_arg = config_path.to_string_lossy().into_owned();
+    let model_arg = model.to_string_lossy().into_owned();
+    let mut world = Managed::spawn(
+        &dir,
+        "sim-world",
+        &["--prefix", &prefix, "--seed", &seed],
+        &args.out.join("sim-world.log"),
+    )?;
     let mut controller = Managed::spawn(
         &dir,
         "rt-controller",
-        &["--prefix", &prefix, "--duration", &secs],
+        &[
+            "--config",
+            &config_arg,
+            "--prefix",
+            &prefix,
+            "--json",
+            &args.out.join("controller.json").to_string_lossy(),
+        ],
+        &args.out.join("rt-controller.log"),
     )?;
     let mut perception = Managed::spawn(
         &dir,
         "perception",
-        &["run", "--prefix", &prefix, "--duration", &secs],
+        &["run", "--prefix", &prefix, "--model", &model_arg],
+        &args.out.join("perception.log"),
     )?;
     println!(
-        "vservo demo: rt-controller and perception started in process group '{prefix}' (seed {})",
+        "vservo demo: sim-world, rt-controller and perception started (process group '{prefix}', seed {})",
         args.seed
     );
 
-    let start = Instant::now();
-    let mut next_frame = start;
-    let mut next_print = start + Duration::from_secs(1);
-    let mut seq = 0u64;
-    let mut last: Option<ControllerStatus> = None;
-    let pattern: Vec<u8> = (0..640 * 480)
-        .map(|i| ((i % 640) ^ (i / 640)) as u8)
-        .collect();
-    while start.elapsed().as_secs_f64() < args.duration {
-        let now = Instant::now();
-        if now >= next_frame {
-            next_frame += Duration::from_micros(16_667);
-            seq += 1;
-            let mut sample = frames
-                .loan_slice_uninit(pattern.len())
-                .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-            *sample.user_header_mut() =
-                FrameHeader::mono8(640, 480, seq, start.elapsed().as_nanos() as u64);
-            sample
-                .write_from_slice(&pattern)
-                .send()
-                .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-        }
-        if let Some(s) = node::newest(&status_rx, 4)? {
-            last = Some(s);
-        }
-        if now >= next_print {
-            next_print += Duration::from_secs(1);
-            controller.check_alive()?;
-            perception.check_alive()?;
-            match &last {
-                Some(s) => println!(
-                    "t={:>4.1}s  controller: mode {:<8} cycles {:>6} overruns {:>3}  corrections received {:>4} (newest {:.1} ms old)  frames sent {seq}",
-                    start.elapsed().as_secs_f64(),
-                    ControllerMode::from_code(s.mode).map_or("?", |m| m.name()),
-                    s.cycles,
-                    s.overruns,
-                    s.corrections_received,
-                    s.correction_age_ns as f64 / 1e6,
-                ),
-                None => println!(
-                    "t={:>4.1}s  no status from rt-controller yet",
-                    start.elapsed().as_secs_f64()
-                ),
+    macro_rules! procs {
+        () => {
+            &mut [&mut world, &mut controller, &mut perception]
+        };
+    }
+    wait_for(
+        &mut watch,
+        procs!(),
+        Duration::from_secs(30),
+        "status, truth and frames",
+        |w| w.last_status.is_some() && w.last_truth.is_some() && w.frame_header.is_some(),
+    )?;
+    operator.must(To::Controller, command(CommandKind::Arm))?;
+    // Servo is refused until the drives report enabled: retry until accepted.
+    wait_for(
+        &mut watch,
+        procs!(),
+        Duration::from_secs(5),
+        "the drives to enable",
+        |w| w.mode() == Some(ControllerMode::Enabled),
+    )?;
+    let settle_until = Instant::now() + Duration::from_millis(1000);
+    wait_for(
+        &mut watch,
+        procs!(),
+        Duration::from_secs(2),
+        "settling",
+        |_| Instant::now() >= settle_until,
+    )?;
+
+    // 2. Target: the flat cloth at the reference pose.
+    operator.must(To::Perception, command(CommandKind::CaptureTarget))?;
+    let target_truth = watch.last_truth.context("no truth")?;
+    let target_frame = watch.frame.clone();
+    let (width, height) = watch
+        .frame_header
+        .map(|h| (h.width, h.height))
+        .context("no frame")?;
+    images::write_gray(&args.out.join("target.png"), width, height, &target_frame)?;
+    println!(
+        "vservo demo: target captured (max cloth height {:.2} mm)",
+        target_truth.max_height_m * 1e3
+    );
+
+    // 3. Perturb with PBVS to a seeded pose inside the task space.
+    let mut rng = SplitMix(args.seed ^ 0x5eed);
+    let mut goals = target_truth.flange_pose_base;
+    let mut perturbation = [[0.0; 3]; 2];
+    for (a, g) in goals.iter_mut().enumerate() {
+        perturbation[a] = [
+            rng.next_unit() * PERTURB_MM,
+            rng.next_unit() * PERTURB_MM,
+            rng.next_unit() * PERTURB_DEG,
+        ];
+        g.pos_m[0] += perturbation[a][0] * 1e-3;
+        g.pos_m[1] += perturbation[a][1] * 1e-3;
+        g.rot_rad[2] += perturbation[a][2].to_radians();
+    }
+    retry_until_accepted(&mut operator, &mut watch, servo(ServoLaw::Pbvs, goals))?;
+    println!(
+        "vservo demo: perturbing A by ({:+.2} mm, {:+.2} mm, {:+.2} deg), B by ({:+.2} mm, {:+.2} mm, {:+.2} deg)",
+        perturbation[0][0],
+        perturbation[0][1],
+        perturbation[0][2],
+        perturbation[1][0],
+        perturbation[1][1],
+        perturbation[1][2]
+    );
+    let perturb_result = wait_for(
+        &mut watch,
+        procs!(),
+        Duration::from_secs(5),
+        "the perturbation",
+        |w| {
+            w.last_truth.is_some_and(|t| {
+                (0..2).all(|a| {
+                    let e = servo_error(&t.flange_pose_base[a], &goals[a]);
+                    e[0].abs() < 0.2 && e[1].abs() < 0.2 && e[2].abs() < 0.2
+                })
+            })
+        },
+    );
+    if let Err(e) = perturb_result {
+        println!("vservo demo: perturbation not completed ({e}); servoing from where the arms are");
+    }
+    operator.must(To::Controller, command(CommandKind::Stop))?;
+    let settle_until = Instant::now() + Duration::from_millis(300);
+    wait_for(
+        &mut watch,
+        procs!(),
+        Duration::from_secs(2),
+        "settling",
+        |_| Instant::now() >= settle_until,
+    )?;
+    let initial_truth = watch.last_truth.context("no truth")?;
+    let initial_frame = watch.frame.clone();
+    let initial_errors: [[f64; 3]; 2] = core::array::from_fn(|a| {
+        servo_error(
+            &initial_truth.flange_pose_base[a],
+            &target_truth.flange_pose_base[a],
+        )
+    });
+
+    // 4. Servo with the CNN.
+    retry_until_accepted(
+        &mut operator,
+        &mut watch,
+        servo(ServoLaw::Cnn, [Pose::default(); 2]),
+    )?;
+    let servo_start_ns = initial_truth.stamp_ns;
+    let t_start = Instant::now();
+    let mut traj: [[Vec<(f64, f64)>; 3]; 2] = Default::default();
+    let mut ssd_curve: Vec<(f64, f64)> = Vec::new();
+    let mut next_print = t_start + Duration::from_secs(1);
+    let mut within_since: Option<f64> = None;
+    let mut converged_at: Option<f64> = None;
+    let mut last_truth_seq = 0;
+    let ssd_initial = images::ssd(&target_frame, &initial_frame);
+    let mut ssd_now = ssd_initial;
+    while t_start.elapsed().as_secs_f64() < args.timeout {
+        let new_frame = watch.poll()?;
+        if new_frame && watch.frame.len() == target_frame.len() {
+            ssd_now = images::ssd(&target_frame, &watch.frame);
+            if let Some(h) = watch.frame_header {
+                ssd_curve.push((
+                    h.stamp_ns.saturating_sub(servo_start_ns) as f64 * 1e-9,
+                    ssd_now,
+                ));
             }
+        }
+        if let Some(t) = watch.last_truth
+            && t.seq != last_truth_seq
+        {
+            last_truth_seq = t.seq;
+            let ts = t.stamp_ns.saturating_sub(servo_start_ns) as f64 * 1e-9;
+            let e: [[f64; 3]; 2] = core::array::from_fn(|a| {
+                servo_error(&t.flange_pose_base[a], &target_truth.flange_pose_base[a])
+            });
+            for a in 0..2 {
+                for k in 0..3 {
+                    traj[a][k].push((ts, e[a][k]));
+                }
+            }
+            let ok = within(&e[0]) && within(&e[1]) && t.max_height_m * 1e3 < TOL_HEIGHT_MM;
+            within_since = match (ok, within_since) {
+                (true, None) => Some(ts),
+                (true, s) => s,
+                (false, _) => None,
+            };
+            if let Some(s) = within_since
+                && ts - s >= args.hold
+            {
+                converged_at = Some(s);
+                break;
+            }
+        }
+        if Instant::now() >= next_print {
+            next_print += Duration::from_secs(1);
+            for p in procs!().iter_mut() {
+                p.check_alive()?;
+            }
+            print_progress(
+                &watch,
+                &target_truth,
+                t_start.elapsed().as_secs_f64(),
+                ssd_now,
+            );
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    drop(n);
-    match last {
-        Some(s) if s.corrections_received > 0 => {
-            println!(
-                "vservo demo: done; the controller received {} corrections from perception",
-                s.corrections_received
-            );
-            Ok(())
-        }
-        _ => bail!("the controller received no corrections from perception"),
+    let servo_time_s = t_start.elapsed().as_secs_f64();
+    let final_truth = watch.last_truth.context("no truth")?;
+    let final_frame = watch.frame.clone();
+    print_progress(&watch, &target_truth, servo_time_s, ssd_now);
+    operator.must(To::Controller, command(CommandKind::Stop))?;
+    let status = watch.last_status.context("no status")?;
+
+    // The report.
+    let final_errors: [[f64; 3]; 2] = core::array::from_fn(|a| {
+        servo_error(
+            &final_truth.flange_pose_base[a],
+            &target_truth.flange_pose_base[a],
+        )
+    });
+    images::write_gray(
+        &args.out.join("error_initial.png"),
+        width,
+        height,
+        &images::abs_diff(&target_frame, &initial_frame),
+    )?;
+    images::write_gray(
+        &args.out.join("error_final.png"),
+        width,
+        height,
+        &images::abs_diff(&target_frame, &final_frame),
+    )?;
+    let axis = ["x error (mm)", "y error (mm)", "rz error (deg)"];
+    let panels: Vec<plots::Panel> = (0..3)
+        .map(|k| plots::Panel {
+            y_label: axis[k].into(),
+            series: vec![
+                plots::Series {
+                    label: "arm A".into(),
+                    points: traj[0][k].clone(),
+                },
+                plots::Series {
+                    label: "arm B".into(),
+                    points: traj[1][k].clone(),
+                },
+            ],
+        })
+        .collect();
+    plots::stacked(
+        &args.out.join("trajectories.svg"),
+        "Error to the target pose while servoing",
+        "time (s)",
+        &panels,
+    )?;
+    plots::stacked(
+        &args.out.join("ssd.svg"),
+        "SSD between target and current image",
+        "time (s)",
+        &[plots::Panel {
+            y_label: "SSD per pixel".into(),
+            series: vec![plots::Series {
+                label: "SSD".into(),
+                points: ssd_curve,
+            }],
+        }],
+    )?;
+    let summary = Summary {
+        seed: args.seed,
+        converged: converged_at.is_some(),
+        time_to_converge_s: converged_at,
+        servo_time_s,
+        error_units: "[x mm, y mm, rz deg], target minus current, each arm's base frame",
+        arms: core::array::from_fn(|a| ArmSummary {
+            initial_error: initial_errors[a],
+            final_error: final_errors[a],
+            perturbation: perturbation[a],
+        }),
+        max_height_mm_initial: initial_truth.max_height_m * 1e3,
+        max_height_mm_final: final_truth.max_height_m * 1e3,
+        ssd_initial,
+        ssd_final: ssd_now,
+        corrections_received: status.corrections_received,
+        controller_overruns: status.overruns,
+        fault_bits: status.fault_bits,
+        model: model.display().to_string(),
+    };
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+    let _ = operator.send(To::Controller, command(CommandKind::Disarm));
+    let _ = operator.send(To::Controller, command(CommandKind::Shutdown));
+    drop((world, controller, perception));
+    watch.recorder.finish()?;
+    match converged_at {
+        Some(t) => println!(
+            "vservo demo: converged after {t:.2} s; report in {}",
+            args.out.display()
+        ),
+        None => println!(
+            "vservo demo: not converged within {:.1} s (final errors A {:?}, B {:?}); report in {}",
+            args.timeout,
+            final_errors[0].map(|v| (v * 100.0).round() / 100.0),
+            final_errors[1].map(|v| (v * 100.0).round() / 100.0),
+            args.out.display()
+        ),
     }
+    Ok(())
+}
+
+/// Sends `cmd` to the controller until it is accepted (a servo command is refused while the
+/// drives are still coming up), for up to 5 s.
+fn retry_until_accepted(
+    operator: &mut Operator,
+    watch: &mut Watch,
+    cmd: ipc_types::OperatorCommand,
+) -> anyhow::Result<()> {
+    let start = Instant::now();
+    loop {
+        match operator.must(To::Controller, cmd) {
+            Ok(_) => return Ok(()),
+            Err(e) if start.elapsed() > Duration::from_secs(5) => return Err(e),
+            Err(_) => {
+                watch.poll()?;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+}
+
+fn print_progress(watch: &Watch, target: &SimTruth, t: f64, ssd: f64) {
+    let Some(truth) = watch.last_truth else {
+        return;
+    };
+    let e: [[f64; 3]; 2] = core::array::from_fn(|a| {
+        servo_error(&truth.flange_pose_base[a], &target.flange_pose_base[a])
+    });
+    let mode = watch.mode().map_or("?", |m| m.name());
+    let corrections = watch.last_status.map_or(0, |s| s.corrections_received);
+    println!(
+        "t={t:>4.1}s {mode:<8} A: x {:+6.2} y {:+6.2} mm rz {:+6.2} deg | B: x {:+6.2} y {:+6.2} mm rz {:+6.2} deg | SSD {ssd:7.1} | cloth max {:4.2} mm | corrections {corrections}",
+        e[0][0],
+        e[0][1],
+        e[0][2],
+        e[1][0],
+        e[1][1],
+        e[1][2],
+        truth.max_height_m * 1e3
+    );
 }

@@ -2,3 +2,4 @@ pub mod bench_infer;
 pub mod bench_ipc;
 pub mod collect;
 pub mod demo;
+pub mod operator;
