@@ -13,14 +13,40 @@
 //! own contract allows) or panics.
 //!
 //! # Example
-//! ```ignore
-//! let mut cell = hal::cell::Cell::new(bus);
-//! cell.arm(ArmId::A).request_power(PowerRequest::Enable)?;
-//! loop {
-//!     cell.exchange(now_ns)?;
-//!     let fb = cell.arm(ArmId::A).feedback()?;
-//!     cell.arm(ArmId::A).command_velocity(&qd)?;
+//! ```
+//! use hal::cell::{ArmId, Cell};
+//! use hal::cia402::Device;
+//! use hal::{CellBus, DriveGroup, ErrorKind, PowerRequest};
+//! use ipc_types::DriveState;
+//! use ipc_types::bus::{BusInputs, BusOutputs};
+//!
+//! /// A bus whose drives run the CiA 402 device side and nothing else.
+//! struct Drives([[Device; 6]; 2]);
+//! impl CellBus for Drives {
+//!     type Error = ErrorKind;
+//!     fn exchange(&mut self, o: &BusOutputs, i: &mut BusInputs) -> Result<(), ErrorKind> {
+//!         for (a, arm) in self.0.iter_mut().enumerate() {
+//!             for (j, d) in arm.iter_mut().enumerate() {
+//!                 d.boot();
+//!                 d.apply(o.drives[a][j].controlword);
+//!                 i.drives[a][j].statusword = d.statusword();
+//!             }
+//!         }
+//!         i.applied_seq = o.seq;
+//!         Ok(())
+//!     }
 //! }
+//!
+//! let mut cell = Cell::new(Drives([[Device::new(); 6]; 2]));
+//! cell.arm(ArmId::A).request_power(PowerRequest::Enable)?;
+//! for t_ns in 0..5 {
+//!     cell.exchange(t_ns)?;
+//!     let fb = cell.arm(ArmId::A).feedback()?;
+//!     cell.arm(ArmId::A).command_velocity(&[0.0; 6])?;
+//!     let _ = fb.q_rad;
+//! }
+//! assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 use crate::cia402::{self, Master};
