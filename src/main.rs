@@ -38,6 +38,8 @@ enum BenchCommand {
     Ipc(cli::bench_ipc::Args),
     /// Per-frame CNN latency: tract against onnxruntime on the same model files.
     Infer(cli::bench_infer::Args),
+    /// Seeded closed-loop episodes in lockstep: the shipped model, the oracle and no-F/T.
+    Servo(cli::bench_servo::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -47,6 +49,7 @@ fn main() -> anyhow::Result<()> {
         Command::Collect(args) => cli::collect::run(args),
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
         Command::Bench(BenchCommand::Infer(args)) => cli::bench_infer::run(args),
+        Command::Bench(BenchCommand::Servo(args)) => cli::bench_servo::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }
 }

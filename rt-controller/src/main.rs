@@ -76,8 +76,9 @@ fn main() -> anyhow::Result<()> {
                 .context("hal.sim is required with backend = \"sim\"")?;
             let (mode, wait) = match sim.mode {
                 // The world process runs on its own wall clock: take the newest inputs each
-                // cycle; five periods without new ones and the cell counts as lost.
-                SimMode::Bus => (SyncMode::Latest, Duration::from_nanos(5 * params.period_ns)),
+                // cycle. A simulator shares the machine with everything else, so it may go
+                // silent for a few ms; 20 ms without new inputs and the cell counts as lost.
+                SimMode::Bus => (SyncMode::Latest, Duration::from_millis(20)),
                 // The world process steps once per outputs: wait for the answer.
                 SimMode::Lockstep => (SyncMode::Lockstep, Duration::from_nanos(params.period_ns)),
             };

@@ -8,10 +8,9 @@
 //!
 //! Stamps are `CLOCK_MONOTONIC` nanoseconds read when the inputs are sampled, as a real drive
 //! bus and a real camera driver stamp theirs, so the controller's, perception's and the
-//! world's stamps share one clock. (`SimBusServer` stamps simulated time instead, which is
-//! right in lockstep, where there is no wall clock.) When a step runs long the pacer skips the
-//! missed periods instead of bursting through them, so simulated time may lag wall time; the
-//! exit line reports by how many periods.
+//! world's stamps share one clock. When the process was descheduled and the pacer skipped
+//! periods, the world simulates them at the next tick (up to ten), because a real plant keeps
+//! moving while its simulator waits for a CPU; the exit line reports how many.
 
 use anyhow::{Context, bail};
 use clap::Parser;
@@ -50,6 +49,9 @@ struct Args {
     #[arg(long, default_value_t = 100)]
     watchdog_cycles: u32,
 }
+
+/// Skipped periods simulated at the next tick, at most.
+const MAX_CATCH_UP: u64 = 10;
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
@@ -132,6 +134,8 @@ fn main() -> anyhow::Result<()> {
     let mut inputs = BusInputs::new(0, 0);
     let mut dropped_frames = 0u64;
     let mut truth_seq = 0u64;
+    let mut step_ns_total = 0u64;
+    let mut caught_up = 0u64;
     let truth_every = u64::from((args.rate_hz / 100).max(1));
     let end = args
         .duration
@@ -142,9 +146,17 @@ fn main() -> anyhow::Result<()> {
     );
 
     while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
-        pacer.wait();
+        let tick = pacer.wait();
         let outputs = node::newest(&outputs_rx, 4)?;
-        world.step(outputs.as_ref());
+        // The plant does not pause while its simulator is descheduled: periods the pacer had
+        // to skip are simulated now, bounded so a starved machine cannot spiral.
+        let steps = 1 + tick.skipped.min(MAX_CATCH_UP);
+        caught_up += steps - 1;
+        let t_step = std::time::Instant::now();
+        for _ in 0..steps {
+            world.step(outputs.as_ref());
+        }
+        step_ns_total += t_step.elapsed().as_nanos() as u64;
         let stamp_ns = monotonic_ns();
         world.sample(&mut inputs);
         inputs.stamp_ns = stamp_ns;
@@ -181,10 +193,11 @@ fn main() -> anyhow::Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("the render thread panicked"))??;
     eprintln!(
-        "sim-world: stopped at {:.3} s simulated, {} overruns, {} periods skipped, {rendered} frames rendered, {dropped_frames} dropped",
+        "sim-world: stopped at {:.3} s simulated, {} overruns, {} periods skipped ({caught_up} of them caught up), {rendered} frames rendered, {dropped_frames} dropped, mean step {:.0} us",
         world.time_ns() as f64 * 1e-9,
         pacer.overruns(),
-        pacer.skipped()
+        pacer.skipped(),
+        step_ns_total as f64 / world.cycle().max(1) as f64 / 1e3
     );
     drop(n);
     Ok(())

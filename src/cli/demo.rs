@@ -347,6 +347,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &["--prefix", &prefix, "--seed", &seed],
         &args.out.join("sim-world.log"),
     )?;
+    // The cell first: a controller that starts against a silent bus faults, as it should.
+    wait_for(
+        &mut watch,
+        &mut [&mut world],
+        Duration::from_secs(30),
+        "the simulated world",
+        |w| w.last_truth.is_some() && w.frame_header.is_some(),
+    )?;
     let mut controller = Managed::spawn(
         &dir,
         "rt-controller",
@@ -380,8 +388,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &mut watch,
         procs!(),
         Duration::from_secs(30),
-        "status, truth and frames",
-        |w| w.last_status.is_some() && w.last_truth.is_some() && w.frame_header.is_some(),
+        "the controller's status",
+        |w| w.last_status.is_some(),
     )?;
     operator.must(To::Controller, command(CommandKind::Arm))?;
     // Servo is refused until the drives report enabled: retry until accepted.
@@ -442,7 +450,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let perturb_result = wait_for(
         &mut watch,
         procs!(),
-        Duration::from_secs(5),
+        Duration::from_secs(15),
         "the perturbation",
         |w| {
             w.last_truth.is_some_and(|t| {

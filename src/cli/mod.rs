@@ -1,5 +1,6 @@
 pub mod bench_infer;
 pub mod bench_ipc;
+pub mod bench_servo;
 pub mod collect;
 pub mod demo;
 pub mod operator;

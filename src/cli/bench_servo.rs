@@ -1,0 +1,646 @@
+//! `vservo bench servo`: seeded closed-loop episodes in lockstep, deterministic and faster than
+//! real time, for the shipped model and two baselines on the same episodes.
+//!
+//! One process holds the whole loop: the simulated world (`sim_hal`, stepped one control period
+//! per bus exchange through `LockstepCell`), the controller (`rt_controller`'s `Controller` and
+//! `Runner` on a simulated clock, the shipped `config/sim.toml`), the camera renderer and the
+//! model (tract). A frame is rendered at every 60 fps tick of simulated time; its correction
+//! reaches the controller [`LATENCY_NS`] of simulated time later, the modelled inference and
+//! transport latency, so that a run is bit-identical for the same seed whatever the host does.
+//! The real inference time is measured and reported beside the results.
+//!
+//! Methods, on the same episodes:
+//! - `cnn`: the shipped model (images and force/torque);
+//! - `oracle`: the simulator's true pose error at the image's capture time, same latency:
+//!   what the controller does with perfect perception;
+//! - `no_ft`: the model trained without force/torque input (the paper's Fig. 10 ablation).
+//!
+//! An episode: arm, capture the target on the flat cloth at the reference pose, perturb with a
+//! PBVS move inside the task space (scenario), hold, then servo. It succeeds when both arms are
+//! within 0.5 mm and 0.5 deg of the target and the cloth's highest point is under 1 mm, held
+//! for 0.5 s, within 7 s of simulated time.
+
+use crate::report::images;
+use anyhow::{Context, bail};
+use clap::{Args as ClapArgs, ValueEnum};
+use hal::cell::ArmId;
+use hal::kinematics::pose_delta;
+use ipc_types::{
+    CommandKind, ControllerMode, NUM_ARMS, OperatorCommand, Pose, PoseCorrection, ServoLaw,
+};
+use perception::cell::CellCalibration;
+use perception::model::{Definet, LoadOptions};
+use perception::preprocess::Frame;
+use rt_controller::config::Config;
+use rt_controller::controller::{Controller, CycleInputs};
+use rt_controller::hal_io::HalCell;
+use rt_controller::runner::{CycleHook, NoMessages, RunLimits, Runner, SimClock};
+use serde::Serialize;
+use sim_hal::camera::{Camera, CameraParams};
+use sim_hal::lockstep::LockstepCell;
+use sim_hal::world::{World, WorldConfig};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
+const SHIPPED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small");
+const NO_FT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small-noft");
+
+/// Image capture to correction at the controller, simulated.
+pub const LATENCY_NS: u64 = 12_000_000;
+const FRAME_PERIOD_NS: u64 = 1_000_000_000 / 60;
+const TOL_MM: f64 = 0.5;
+const TOL_DEG: f64 = 0.5;
+const TOL_HEIGHT_MM: f64 = 1.0;
+const HOLD_S: f64 = 0.5;
+const WINDOW_S: f64 = 7.0;
+/// Longest perturbation move, simulated seconds.
+const PERTURB_S: f64 = 10.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scenario {
+    /// Each arm displaced uniformly in +-4 mm, +-4 mm, +-4 deg.
+    Random,
+    /// The pads pushed toward each other along the line joining them: a wrinkle across it.
+    VerticalWrinkle,
+    /// Toward each other and sheared in opposite directions: a diagonal wrinkle.
+    DiagonalWrinkle,
+}
+
+#[derive(Debug, ClapArgs)]
+pub struct Args {
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = Scenario::Random)]
+    pub scenario: Scenario,
+    /// Methods to run (default: all three).
+    #[arg(long, value_delimiter = ',', default_values_t = ["cnn".to_string(), "oracle".to_string(), "no_ft".to_string()])]
+    pub methods: Vec<String>,
+    /// Shipped model folder.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Model trained without force/torque.
+    #[arg(long)]
+    pub no_ft_model: Option<PathBuf>,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Method {
+    Cnn,
+    Oracle,
+    NoFt,
+}
+
+impl Method {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Cnn => "cnn",
+            Self::Oracle => "oracle",
+            Self::NoFt => "no_ft",
+        }
+    }
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+struct Episode {
+    seed: u64,
+    /// After the perturbation, at the servo start.
+    initial_error_mm: [f64; 2],
+    initial_error_deg: [f64; 2],
+    initial_max_height_mm: f64,
+    converged: bool,
+    time_to_converge_s: Option<f64>,
+    /// Per arm: translation error in x-y (mm) and rz error (deg) at the end of the window.
+    final_error_mm: [f64; 2],
+    final_error_deg: [f64; 2],
+    max_height_mm: f64,
+    /// SSD between target and current image, one per frame from the servo start.
+    ssd: Vec<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Quantiles {
+    median: f64,
+    p95: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Median {
+    median: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct MethodReport {
+    success_rate: f64,
+    success_ci95: [f64; 2],
+    final_error_mm: Quantiles,
+    final_error_deg: Quantiles,
+    max_height_mm: Quantiles,
+    time_to_converge_s: Median,
+    inference_ms: Option<Quantiles>,
+    episodes: Vec<Episode>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    episodes: usize,
+    seed: u64,
+    scenario: Scenario,
+    latency_ms: f64,
+    methods: std::collections::BTreeMap<&'static str, MethodReport>,
+}
+
+/// What the hook does with each frame.
+enum Perceiver {
+    Model(Box<Definet>),
+    Oracle,
+}
+
+type Cell = HalCell<LockstepCell>;
+
+/// The camera, perception and bookkeeping, run before every controller step.
+struct Loop {
+    camera: Camera,
+    perceiver: Perceiver,
+    calibration: CellCalibration,
+    frame: Vec<u8>,
+    target_frame: Vec<u8>,
+    target: [Pose; NUM_ARMS],
+    next_frame_ns: u64,
+    frame_seq: u64,
+    /// Corrections in flight: (due time, correction); at most a few.
+    pending: Vec<(u64, PoseCorrection)>,
+    seq: u64,
+    perceive: bool,
+    record_ssd: bool,
+    ssd: Vec<f64>,
+    inference_ns: Vec<u64>,
+    error: Option<String>,
+}
+
+impl Loop {
+    fn render(&mut self, world: &World) {
+        self.camera.render(
+            world.contact(),
+            world.pads(),
+            self.frame_seq,
+            &mut self.frame,
+        );
+    }
+}
+
+impl CycleHook<Cell> for Loop {
+    fn before_step(&mut self, _cycle: u64, now_ns: u64, cell: &Cell, inputs: &mut CycleInputs) {
+        let world = cell.cell.bus().world();
+        if let Some(i) = self.pending.iter().position(|(due, _)| *due <= now_ns) {
+            inputs.correction = Some(self.pending.remove(i).1);
+        }
+        if now_ns < self.next_frame_ns {
+            return;
+        }
+        self.next_frame_ns += FRAME_PERIOD_NS;
+        self.frame_seq += 1;
+        if !(self.perceive || self.record_ssd) {
+            return;
+        }
+        self.render(world);
+        if self.record_ssd {
+            self.ssd.push(images::ssd(&self.target_frame, &self.frame));
+        }
+        if !self.perceive {
+            return;
+        }
+        self.seq += 1;
+        let mut c = PoseCorrection::new(self.seq);
+        c.image_seq = self.frame_seq;
+        c.image_stamp_ns = now_ns;
+        c.publish_stamp_ns = now_ns + LATENCY_NS;
+        let poses = ArmId::ALL.map(|a| world.flange_pose_base(a));
+        match &mut self.perceiver {
+            Perceiver::Oracle => {
+                for a in ArmId::ALL {
+                    c.delta[a.index()] = pose_delta(&poses[a.index()], &self.target[a.index()]);
+                }
+                c.valid = 1;
+            }
+            Perceiver::Model(m) => {
+                let state = &inputs.arms;
+                // What the controller would publish: measured poses and the F/T readings.
+                let measured: [Pose; NUM_ARMS] =
+                    core::array::from_fn(|a| world.model().pose(&state[a].joints.q_rad));
+                let cal = &self.calibration;
+                let p = core::array::from_fn(|a| cal.arms[a].pad_pose_cell(&measured[a]));
+                let f = core::array::from_fn(|a| {
+                    cal.arms[a].pad_wrench_cell(&measured[a], &state[a].ft.wrench)
+                });
+                let t0 = Instant::now();
+                match m.infer(&Frame::new(640, 480, &self.frame), &p, &f) {
+                    Ok(out) if out.is_valid() => {
+                        c.delta =
+                            core::array::from_fn(|a| cal.arms[a].delta_to_base(&out.delta[a]));
+                        c.valid = 1;
+                    }
+                    Ok(_) => {}
+                    Err(e) => self.error = Some(e.to_string()),
+                }
+                self.inference_ns.push(t0.elapsed().as_nanos() as u64);
+            }
+        }
+        self.pending.push((now_ns + LATENCY_NS, c));
+    }
+}
+
+/// Uniform in [-1, 1) from a SplitMix64 stream.
+fn unit(state: &mut u64) -> f64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+}
+
+/// The perturbation of each arm in the cell frame: (dx mm, dy mm, drz deg).
+fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
+    let mut s = seed ^ 0x005e_ed0f_5e12;
+    match scenario {
+        Scenario::Random => {
+            core::array::from_fn(|_| [4.0 * unit(&mut s), 4.0 * unit(&mut s), 4.0 * unit(&mut s)])
+        }
+        Scenario::VerticalWrinkle => {
+            let push = 3.0 + unit(&mut s).abs();
+            [[push, 0.0, 0.0], [-push, 0.0, 0.0]]
+        }
+        Scenario::DiagonalWrinkle => {
+            let push = 3.0 + unit(&mut s).abs();
+            let shear = 2.5 + unit(&mut s).abs();
+            [[push, shear, 2.0], [-push, -shear, -2.0]]
+        }
+    }
+}
+
+fn command(kind: CommandKind, law: ServoLaw, goal: [Pose; NUM_ARMS]) -> OperatorCommand {
+    let mut c = OperatorCommand::new(kind, 0);
+    c.law = law as u8;
+    c.goal = goal;
+    c
+}
+
+fn run_cycles(r: &mut Runner<SimClock, Cell, NoMessages, Loop>, cycles: u64) {
+    let stop = AtomicBool::new(false);
+    r.run(
+        &RunLimits {
+            max_cycles: cycles,
+            ..RunLimits::default()
+        },
+        &stop,
+    );
+}
+
+fn errors(world: &World, target: &[Pose; NUM_ARMS]) -> ([f64; 2], [f64; 2]) {
+    let mut mm = [0.0; 2];
+    let mut deg = [0.0; 2];
+    for a in ArmId::ALL {
+        let d = pose_delta(&world.flange_pose_base(a), &target[a.index()]);
+        mm[a.index()] = (d[0] * d[0] + d[1] * d[1]).sqrt() * 1e3;
+        deg[a.index()] = d[5].abs().to_degrees();
+    }
+    (mm, deg)
+}
+
+fn episode(
+    config: &Config,
+    scenario: Scenario,
+    seed: u64,
+    perceiver: Perceiver,
+    inference_ns: &mut Vec<u64>,
+) -> anyhow::Result<Episode> {
+    let params = config.params();
+    let world = World::new(WorldConfig {
+        period_ns: params.period_ns,
+        seed,
+        ..WorldConfig::default()
+    })?;
+    let hook = Loop {
+        camera: Camera::new(CameraParams::default())?,
+        perceiver,
+        calibration: CellCalibration::sim_default(),
+        frame: vec![0; 640 * 480],
+        target_frame: vec![0; 640 * 480],
+        target: [Pose::default(); NUM_ARMS],
+        next_frame_ns: 0,
+        frame_seq: 0,
+        pending: Vec::with_capacity(8),
+        seq: 0,
+        perceive: false,
+        record_ssd: false,
+        ssd: Vec::new(),
+        inference_ns: Vec::new(),
+        error: None,
+    };
+    let mut r = Runner::new(
+        Controller::new(params),
+        SimClock {
+            now_ns: 1_000_000,
+            ..SimClock::default()
+        },
+        HalCell::new(LockstepCell::new(world)),
+        NoMessages,
+        hook,
+    );
+    let zero = [Pose::default(); NUM_ARMS];
+    run_cycles(&mut r, 2);
+    r.controller
+        .handle_command(&command(CommandKind::Arm, ServoLaw::Cnn, zero));
+    // Enable (the drives take a few cycles per CiA 402 step), then let the cloth settle.
+    run_cycles(&mut r, 1_000);
+    if r.controller.mode() != ControllerMode::Enabled {
+        bail!(
+            "episode {seed}: the controller is {:?} after arming, expected Enabled",
+            r.controller.mode()
+        );
+    }
+
+    // The target: the flat cloth at the reference pose.
+    let world = r.cell.cell.bus().world();
+    let target = ArmId::ALL.map(|a| world.flange_pose_base(a));
+    r.hook.target = target;
+    r.hook.render(r.cell.cell.bus().world());
+    r.hook.target_frame.copy_from_slice(&r.hook.frame);
+    if let Perceiver::Model(m) = &mut r.hook.perceiver {
+        m.set_target(&Frame::new(640, 480, &r.hook.target_frame))?;
+    }
+
+    // Perturb with PBVS, from the cell-frame scenario moves.
+    let cal = CellCalibration::sim_default();
+    let moves = perturbation(scenario, seed);
+    let mut goal = target;
+    for a in 0..NUM_ARMS {
+        let m = moves[a];
+        let d = cal.arms[a].delta_to_base(&[
+            m[0] * 1e-3,
+            m[1] * 1e-3,
+            0.0,
+            0.0,
+            0.0,
+            m[2].to_radians(),
+        ]);
+        goal[a].pos_m[0] += d[0];
+        goal[a].pos_m[1] += d[1];
+        goal[a].rot_rad[2] += d[5];
+    }
+    let reply = r
+        .controller
+        .handle_command(&command(CommandKind::Servo, ServoLaw::Pbvs, goal));
+    if reply.accepted == 0 {
+        bail!(
+            "episode {seed}: the perturbation goal was refused (reason {})",
+            reply.reason
+        );
+    }
+    // Until both arms settle at their goals (PBVS's last stage), at most PERTURB_S.
+    let mut t = 0;
+    while t < (PERTURB_S * 1e3) as u64
+        && !(0..NUM_ARMS).all(|a| r.controller.laws().pbvs.settled(a))
+    {
+        run_cycles(&mut r, 100);
+        t += 100;
+    }
+    r.controller
+        .handle_command(&command(CommandKind::Stop, ServoLaw::Cnn, zero));
+    run_cycles(&mut r, 300);
+
+    let world = r.cell.cell.bus().world();
+    let (initial_mm, initial_deg) = errors(world, &target);
+    let initial_height_mm = world.contact().max_height_m() * 1e3;
+
+    // Servo.
+    r.hook.perceive = true;
+    r.hook.record_ssd = true;
+    let reply = r
+        .controller
+        .handle_command(&command(CommandKind::Servo, ServoLaw::Cnn, zero));
+    if reply.accepted == 0 {
+        bail!("episode {seed}: servo refused (reason {})", reply.reason);
+    }
+    let period_s = params.period_ns as f64 * 1e-9;
+    let steps = (WINDOW_S / period_s) as u64;
+    let check_every = 10;
+    let mut within_since: Option<u64> = None;
+    let mut converged_at = None;
+    let mut k = 0;
+    while k < steps {
+        run_cycles(&mut r, check_every);
+        k += check_every;
+        if let Some(e) = r.hook.error.take() {
+            bail!("episode {seed}: inference failed: {e}");
+        }
+        let world = r.cell.cell.bus().world();
+        let (mm, deg) = errors(world, &target);
+        let ok = mm.iter().all(|v| *v <= TOL_MM)
+            && deg.iter().all(|v| *v <= TOL_DEG)
+            && world.contact().max_height_m() * 1e3 < TOL_HEIGHT_MM;
+        within_since = if ok { within_since.or(Some(k)) } else { None };
+        // Servoing goes on to the end of the window: the final error is the error there.
+        if converged_at.is_none()
+            && let Some(s) = within_since
+            && (k - s) as f64 * period_s >= HOLD_S
+        {
+            converged_at = Some(s as f64 * period_s);
+        }
+    }
+    let world = r.cell.cell.bus().world();
+    let (final_mm, final_deg) = errors(world, &target);
+    inference_ns.append(&mut r.hook.inference_ns);
+    Ok(Episode {
+        seed,
+        initial_error_mm: initial_mm,
+        initial_error_deg: initial_deg,
+        initial_max_height_mm: initial_height_mm,
+        converged: converged_at.is_some(),
+        time_to_converge_s: converged_at,
+        final_error_mm: final_mm,
+        final_error_deg: final_deg,
+        max_height_mm: world.contact().max_height_m() * 1e3,
+        ssd: std::mem::take(&mut r.hook.ssd),
+    })
+}
+
+fn quantile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.sort_by(f64::total_cmp);
+    let i = ((values.len() as f64 - 1.0) * q).round() as usize;
+    values[i]
+}
+
+fn quantiles(mut values: Vec<f64>) -> Quantiles {
+    Quantiles {
+        median: quantile(&mut values, 0.5),
+        p95: quantile(&mut values, 0.95),
+    }
+}
+
+/// Wilson score interval for `k` successes out of `n`, 95%.
+fn wilson(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let (k, n, z) = (k as f64, n as f64, 1.959_964);
+    let p = k / n;
+    let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / (1.0 + z * z / n);
+    [(centre - half).max(0.0), (centre + half).min(1.0)]
+}
+
+fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
+    let n = episodes.len();
+    let k = episodes.iter().filter(|e| e.converged).count();
+    let mm = episodes.iter().flat_map(|e| e.final_error_mm).collect();
+    let deg = episodes.iter().flat_map(|e| e.final_error_deg).collect();
+    let height = episodes.iter().map(|e| e.max_height_mm).collect();
+    let mut times: Vec<f64> = episodes
+        .iter()
+        .filter_map(|e| e.time_to_converge_s)
+        .collect();
+    let inference_ms = (!inference_ns.is_empty())
+        .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
+    MethodReport {
+        success_rate: k as f64 / n.max(1) as f64,
+        success_ci95: wilson(k, n),
+        final_error_mm: quantiles(mm),
+        final_error_deg: quantiles(deg),
+        max_height_mm: quantiles(height),
+        time_to_converge_s: Median {
+            median: (!times.is_empty()).then(|| quantile(&mut times, 0.5)),
+        },
+        inference_ms,
+        episodes,
+    }
+}
+
+/// Runs the benchmark.
+///
+/// # Errors
+/// When a model cannot be loaded or an episode cannot be set up.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes: 0; expected at least 1");
+    }
+    let config = Config::parse(CONTROLLER_CONFIG, "config/sim.toml (embedded)")?;
+    let mut methods = Vec::new();
+    for m in &args.methods {
+        methods.push(match m.as_str() {
+            "cnn" => Method::Cnn,
+            "oracle" => Method::Oracle,
+            "no_ft" => Method::NoFt,
+            other => bail!("--methods: '{other}' is not a method; expected cnn, oracle, no_ft"),
+        });
+    }
+    let mut report = Report {
+        episodes: args.episodes,
+        seed: args.seed,
+        scenario: args.scenario,
+        latency_ms: LATENCY_NS as f64 / 1e6,
+        methods: Default::default(),
+    };
+    for method in methods {
+        let dir = match method {
+            Method::Cnn => Some(args.model.clone().unwrap_or_else(|| SHIPPED_MODEL.into())),
+            Method::NoFt => Some(
+                args.no_ft_model
+                    .clone()
+                    .unwrap_or_else(|| NO_FT_MODEL.into()),
+            ),
+            Method::Oracle => None,
+        };
+        if let Some(d) = &dir
+            && !d.join("encoder.onnx").exists()
+        {
+            eprintln!(
+                "bench servo: skipping {}: no model in {}",
+                method.name(),
+                d.display()
+            );
+            continue;
+        }
+        let started = Instant::now();
+        let mut episodes = Vec::with_capacity(args.episodes);
+        let mut inference_ns = Vec::new();
+        for i in 0..args.episodes {
+            let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+            let perceiver = match &dir {
+                Some(d) => Perceiver::Model(Box::new(
+                    Definet::load(d, &LoadOptions::default())
+                        .with_context(|| format!("loading {}", d.display()))?,
+                )),
+                None => Perceiver::Oracle,
+            };
+            let e = episode(&config, args.scenario, seed, perceiver, &mut inference_ns)?;
+            eprintln!(
+                "bench servo: {} episode {}/{}: {} (from A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm; final A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm)",
+                method.name(),
+                i + 1,
+                args.episodes,
+                if e.converged {
+                    "converged"
+                } else {
+                    "not converged"
+                },
+                e.initial_error_mm[0],
+                e.initial_error_deg[0],
+                e.initial_error_mm[1],
+                e.initial_error_deg[1],
+                e.initial_max_height_mm,
+                e.final_error_mm[0],
+                e.final_error_deg[0],
+                e.final_error_mm[1],
+                e.final_error_deg[1],
+                e.max_height_mm
+            );
+            episodes.push(e);
+        }
+        eprintln!(
+            "bench servo: {} took {:.0} s of wall time",
+            method.name(),
+            started.elapsed().as_secs_f64()
+        );
+        report
+            .methods
+            .insert(method.name(), summarise(episodes, inference_ns));
+    }
+    println!(
+        "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (name, m) in &report.methods {
+        println!(
+            "| {name} | {:.2} | [{:.2}, {:.2}] | {:.3} / {:.3} | {:.3} / {:.3} | {:.2} / {:.2} | {} |",
+            m.success_rate,
+            m.success_ci95[0],
+            m.success_ci95[1],
+            m.final_error_mm.median,
+            m.final_error_mm.p95,
+            m.final_error_deg.median,
+            m.final_error_deg.p95,
+            m.max_height_mm.median,
+            m.max_height_mm.p95,
+            m.time_to_converge_s
+                .median
+                .map_or("-".into(), |t| format!("{t:.2}"))
+        );
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
