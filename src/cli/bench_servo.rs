@@ -115,6 +115,9 @@ struct Episode {
     initial_error_mm: [f64; 2],
     initial_error_deg: [f64; 2],
     initial_max_height_mm: f64,
+    /// FNV-1a of every joint position of both arms, every 10 ms of the servo phase: two runs
+    /// with the same seed give the same digest exactly when their trajectories are identical.
+    trajectory_fnv: String,
     converged: bool,
     time_to_converge_s: Option<f64>,
     /// Per arm: translation error in x-y (mm) and rz error (deg) at the end of the window.
@@ -436,9 +439,15 @@ fn episode(
     let mut within_since: Option<u64> = None;
     let mut converged_at = None;
     let mut k = 0;
+    let mut digest = perception::model::Fnv::new();
     while k < steps {
         run_cycles(&mut r, check_every);
         k += check_every;
+        for a in ArmId::ALL {
+            for v in r.cell.cell.bus().world().true_q(a) {
+                digest.write(&v.to_le_bytes());
+            }
+        }
         if let Some(e) = r.hook.error.take() {
             bail!("episode {seed}: inference failed: {e}");
         }
@@ -464,6 +473,7 @@ fn episode(
         initial_error_mm: initial_mm,
         initial_error_deg: initial_deg,
         initial_max_height_mm: initial_height_mm,
+        trajectory_fnv: format!("{:016x}", digest.finish()),
         converged: converged_at.is_some(),
         time_to_converge_s: converged_at,
         final_error_mm: final_mm,
