@@ -587,7 +587,16 @@ impl Controller {
             jac[a] = self.models[a].jacobian(&fb.q_rad);
             self.history[a].push(now_ns, self.pose[a]);
             self.check_ft(a, &inputs.arms[a].ft);
-            if fb.state == DriveState::Fault && self.mode != ControllerMode::Fault {
+            // A drive that faults while powered by us is a fault of ours. Drives found faulted
+            // while idle (a previous controller died and their watchdog tripped) are shown in
+            // the state's drive_state; arming them then fails its enable timeout, and Reset
+            // clears them, so a restarted controller still comes up idle.
+            if fb.state == DriveState::Fault
+                && matches!(
+                    self.mode,
+                    ControllerMode::Enabled | ControllerMode::Servoing | ControllerMode::Holding
+                )
+            {
                 self.raise(fault::DRIVE_FAULT, a as u8, u8::MAX, f64::NAN);
             }
         }

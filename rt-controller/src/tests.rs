@@ -618,11 +618,18 @@ fn a_drive_that_never_enables_faults() {
     // Joint 3 of arm B is stuck in fault.
     r.cell.cell.bus_mut().devices[1][3].raise_fault(0x1234);
     run_cycles(&mut r, 2, |_| {});
+    // Idle and unpowered, a faulted drive is not the controller's fault (a restarted
+    // controller finds the drives its predecessor's watchdog tripped): it stays idle...
     assert_eq!(
         r.controller.mode(),
-        ControllerMode::Fault,
+        ControllerMode::Idle,
         "drive fault seen in idle"
     );
+    // ...and arming a drive that never enables faults on the enable timeout.
+    let arm = command(CommandKind::Arm, ServoLaw::Cnn);
+    assert_eq!(r.controller.handle_command(&arm).accepted, 1);
+    run_cycles(&mut r, 100, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Fault);
     assert!(r.controller.fault_bits() & fault::DRIVE_FAULT != 0);
 }
 

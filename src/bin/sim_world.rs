@@ -130,6 +130,19 @@ fn main() -> anyhow::Result<()> {
         .spawn(move || render_loop(camera, prefix, job_rx, free_tx))
         .context("starting the render thread")?;
 
+    // The plant must keep its pace on a busy machine: real-time priority when permitted,
+    // below the controller's (config/sim.toml: 80), and said when not.
+    let param = libc::sched_param { sched_priority: 70 };
+    // SAFETY: a valid sched_param for the calling thread; the render thread, started above,
+    // keeps the normal policy.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+        eprintln!("sim-world: stepping thread at SCHED_FIFO priority 70");
+    } else {
+        eprintln!(
+            "sim-world: SCHED_FIFO priority 70 not applied: {} (needs CAP_SYS_NICE or an rtprio limit)",
+            std::io::Error::last_os_error()
+        );
+    }
     let mut pacer = Pacer::new(Duration::from_nanos(period_ns));
     let mut inputs = BusInputs::new(0, 0);
     let mut dropped_frames = 0u64;

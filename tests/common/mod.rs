@@ -2,6 +2,8 @@
 //! iceoryx2 process group, and never leave a child behind.
 #![allow(dead_code)]
 
+pub mod cell;
+
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};

@@ -1,0 +1,184 @@
+//! The test's seat in a running cell: it watches the world's truth, the controller's status and
+//! state, plays the operator, and can play perception.
+#![allow(dead_code)]
+
+use super::wait_until;
+use iceoryx2::port::client::Client;
+use ipc_types::node::{self, PubSub, Publisher, ReqRes, Subscriber, Svc};
+use ipc_types::services::{
+    CONTROLLER_COMMAND, CONTROLLER_STATUS, PERCEPTION_COMMAND, POSE_CORRECTION, ROBOT_STATE,
+    SIM_TRUTH,
+};
+use ipc_types::{
+    CommandKind, CommandReply, ControllerMode, ControllerStatus, OperatorCommand, Pose,
+    PoseCorrection, RobotState, ServoLaw, SimTruth,
+};
+use std::time::{Duration, Instant};
+
+type CommandClient = Client<Svc, OperatorCommand, (), CommandReply, ()>;
+
+pub struct Seat {
+    pub truth: Option<SimTruth>,
+    pub status: Option<ControllerStatus>,
+    pub state: Option<RobotState>,
+    truth_rx: Subscriber<SimTruth>,
+    status_rx: Subscriber<ControllerStatus>,
+    state_rx: Subscriber<RobotState>,
+    correction_tx: Publisher<PoseCorrection>,
+    controller: CommandClient,
+    perception: CommandClient,
+    seq: u64,
+    _services: (
+        PubSub<SimTruth>,
+        PubSub<ControllerStatus>,
+        PubSub<RobotState>,
+        PubSub<PoseCorrection>,
+        ReqRes<OperatorCommand, CommandReply>,
+        ReqRes<OperatorCommand, CommandReply>,
+    ),
+    _node: iceoryx2::prelude::Node<Svc>,
+}
+
+impl Seat {
+    pub fn open(prefix: &str) -> Self {
+        let config = node::config(Some(prefix)).unwrap();
+        let n = node::create_node("test-seat", &config).unwrap();
+        let truth = node::open_pubsub::<SimTruth>(&n, &SIM_TRUTH).unwrap();
+        let status = node::open_pubsub::<ControllerStatus>(&n, &CONTROLLER_STATUS).unwrap();
+        let state = node::open_pubsub::<RobotState>(&n, &ROBOT_STATE).unwrap();
+        let correction = node::open_pubsub::<PoseCorrection>(&n, &POSE_CORRECTION).unwrap();
+        let c =
+            node::open_reqres::<OperatorCommand, CommandReply>(&n, &CONTROLLER_COMMAND).unwrap();
+        let p =
+            node::open_reqres::<OperatorCommand, CommandReply>(&n, &PERCEPTION_COMMAND).unwrap();
+        Self {
+            truth: None,
+            status: None,
+            state: None,
+            truth_rx: node::subscriber(&truth, &SIM_TRUTH, 1).unwrap(),
+            status_rx: node::subscriber(&status, &CONTROLLER_STATUS, 1).unwrap(),
+            state_rx: node::subscriber(
+                &state,
+                &ROBOT_STATE,
+                ipc_types::services::ROBOT_STATE_MAX_BUFFER,
+            )
+            .unwrap(),
+            correction_tx: node::publisher(&correction, &POSE_CORRECTION).unwrap(),
+            controller: c.client_builder().create().unwrap(),
+            perception: p.client_builder().create().unwrap(),
+            seq: 0,
+            _services: (truth, status, state, correction, c, p),
+            _node: n,
+        }
+    }
+
+    /// Reads everything pending; `on_state` sees every robot state.
+    pub fn poll_with(&mut self, mut on_state: impl FnMut(&RobotState)) {
+        if let Some(t) = node::newest(&self.truth_rx, 4).unwrap() {
+            self.truth = Some(t);
+        }
+        if let Some(s) = node::newest(&self.status_rx, 4).unwrap() {
+            self.status = Some(s);
+        }
+        while let Some(s) = self.state_rx.receive().unwrap() {
+            on_state(s.payload());
+            self.state = Some(*s.payload());
+        }
+    }
+
+    pub fn poll(&mut self) {
+        self.poll_with(|_| {});
+    }
+
+    pub fn mode(&self) -> Option<ControllerMode> {
+        self.status.and_then(|s| ControllerMode::from_code(s.mode))
+    }
+
+    /// Polls until `cond` holds, up to `timeout`.
+    pub fn wait(&mut self, timeout: Duration, mut cond: impl FnMut(&Seat) -> bool) -> bool {
+        wait_until(timeout, || {
+            self.poll();
+            cond(self)
+        })
+    }
+
+    /// Polls for `d`, handing every robot state to `on_state`.
+    pub fn watch_for(
+        &mut self,
+        d: Duration,
+        mut on_state: impl FnMut(&RobotState, &Option<SimTruth>),
+    ) {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            let truth = self.truth;
+            self.poll_with(|s| on_state(s, &truth));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    fn send(&mut self, to_perception: bool, mut cmd: OperatorCommand) -> Option<CommandReply> {
+        self.seq += 1;
+        cmd.seq = self.seq;
+        let client = if to_perception {
+            &self.perception
+        } else {
+            &self.controller
+        };
+        let end = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < end {
+            let pending = client.send_copy(cmd).unwrap();
+            let resend = Instant::now() + Duration::from_millis(200);
+            while Instant::now() < resend {
+                if let Some(r) = pending.receive().unwrap() {
+                    return Some(*r);
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        None
+    }
+
+    /// Sends a command to the controller; the reply, or `None` when it never answered.
+    pub fn controller(
+        &mut self,
+        kind: CommandKind,
+        law: ServoLaw,
+        goal: [Pose; 2],
+    ) -> Option<CommandReply> {
+        let mut c = OperatorCommand::new(kind, 0);
+        c.law = law as u8;
+        c.goal = goal;
+        self.send(false, c)
+    }
+
+    pub fn perception(&mut self, kind: CommandKind) -> Option<CommandReply> {
+        self.send(true, OperatorCommand::new(kind, 0))
+    }
+
+    /// Repeats `kind` to the controller until it is accepted (servo is refused while the
+    /// drives come up), up to `timeout`.
+    pub fn controller_until_accepted(
+        &mut self,
+        kind: CommandKind,
+        law: ServoLaw,
+        goal: [Pose; 2],
+        timeout: Duration,
+    ) -> bool {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if self
+                .controller(kind, law, goal)
+                .is_some_and(|r| r.accepted == 1)
+            {
+                return true;
+            }
+            self.poll();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+
+    pub fn publish_correction(&mut self, c: &PoseCorrection) {
+        node::publish(&self.correction_tx, c).unwrap();
+    }
+}
