@@ -153,7 +153,7 @@ impl Default for ClothParams {
             pad_stiffness_n_per_m: 2500.0,
             roughness_m: 20e-6,
             waviness_m: 0.0,
-            buckle_gain: 2.0,
+            buckle_gain: 4.0,
             buckle_dead_strain: 0.002,
         }
     }
@@ -178,6 +178,21 @@ struct Edge {
     b: u32,
     rest_m: f64,
     stiffness_n_per_m: f64,
+    /// Share of the correction each end takes, `w / (w_a + w_b + alpha)`: constant between
+    /// press and lift, so the solver loop needs no division for it.
+    ka: f64,
+    kb: f64,
+}
+
+/// One bending triple `a - m - b` with its precomputed correction shares.
+#[derive(Debug, Clone, Copy)]
+struct Bend {
+    a: u32,
+    m: u32,
+    b: u32,
+    ka: f64,
+    km: f64,
+    kb: f64,
 }
 
 /// No pad owns the particle.
@@ -226,9 +241,11 @@ pub struct Cloth {
     edges: Vec<Edge>,
     /// Grid-edge count; `edges[..grid_edges]` are the boundary edges used for pad forces.
     grid_edges: usize,
-    bends: Vec<[u32; 3]>,
+    bends: Vec<Bend>,
     triangles: Vec<[u32; 3]>,
     pads: [PadContact; 2],
+    /// The masses changed since the constraint weights were computed.
+    weights_dirty: bool,
 }
 
 fn check(
@@ -334,33 +351,39 @@ impl Cloth {
             }
         }
 
+        // Constraints come in colour groups whose members share no particle (even then odd
+        // columns, rows, ...). Gauss-Seidel stays Gauss-Seidel, but consecutive projections no
+        // longer wait on each other's stores, which roughly doubles the solver's speed.
         let mut edges = Vec::new();
-        for r in 0..side {
-            for c in 0..side {
-                if c + 1 < side {
-                    edges.push((idx(r, c), idx(r, c + 1), h, p.stretch_stiffness_n_per_m));
+        let stretch = p.stretch_stiffness_n_per_m;
+        for parity in 0..2 {
+            for r in 0..side {
+                for c in (parity..side - 1).step_by(2) {
+                    edges.push((idx(r, c), idx(r, c + 1), h, stretch));
                 }
-                if r + 1 < side {
-                    edges.push((idx(r, c), idx(r + 1, c), h, p.stretch_stiffness_n_per_m));
+            }
+        }
+        for parity in 0..2 {
+            for r in (parity..side - 1).step_by(2) {
+                for c in 0..side {
+                    edges.push((idx(r, c), idx(r + 1, c), h, stretch));
                 }
             }
         }
         let grid_edges = edges.len();
         let diag = h * std::f64::consts::SQRT_2;
-        for r in 0..side - 1 {
-            for c in 0..side - 1 {
-                edges.push((
-                    idx(r, c),
-                    idx(r + 1, c + 1),
-                    diag,
-                    p.shear_stiffness_n_per_m,
-                ));
-                edges.push((
-                    idx(r, c + 1),
-                    idx(r + 1, c),
-                    diag,
-                    p.shear_stiffness_n_per_m,
-                ));
+        let shear = p.shear_stiffness_n_per_m;
+        for anti in [false, true] {
+            for parity in 0..2 {
+                for r in (parity..side - 1).step_by(2) {
+                    for c in 0..side - 1 {
+                        if anti {
+                            edges.push((idx(r, c + 1), idx(r + 1, c), diag, shear));
+                        } else {
+                            edges.push((idx(r, c), idx(r + 1, c + 1), diag, shear));
+                        }
+                    }
+                }
             }
         }
         let edges = edges
@@ -370,20 +393,37 @@ impl Cloth {
                 b,
                 rest_m,
                 stiffness_n_per_m,
+                ka: 0.0,
+                kb: 0.0,
             })
             .collect();
 
         let mut bends = Vec::new();
-        for r in 0..side {
-            for c in 1..side - 1 {
-                bends.push([idx(r, c - 1), idx(r, c), idx(r, c + 1)]);
+        for phase in 0..3 {
+            for r in 0..side {
+                for c in (1 + phase..side - 1).step_by(3) {
+                    bends.push((idx(r, c - 1), idx(r, c), idx(r, c + 1)));
+                }
             }
         }
-        for c in 0..side {
-            for r in 1..side - 1 {
-                bends.push([idx(r - 1, c), idx(r, c), idx(r + 1, c)]);
+        for phase in 0..3 {
+            for r in (1 + phase..side - 1).step_by(3) {
+                for c in 0..side {
+                    bends.push((idx(r - 1, c), idx(r, c), idx(r + 1, c)));
+                }
             }
         }
+        let bends: Vec<Bend> = bends
+            .into_iter()
+            .map(|(a, m, b)| Bend {
+                a,
+                m,
+                b,
+                ka: 0.0,
+                km: 0.0,
+                kb: 0.0,
+            })
+            .collect();
 
         // Alternate the split diagonal so that the mesh has no preferred direction.
         let mut triangles = Vec::with_capacity(2 * (side - 1) * (side - 1));
@@ -476,6 +516,7 @@ impl Cloth {
             bends,
             triangles,
             pads: [pad.clone(), pad],
+            weights_dirty: true,
             params,
         };
         cloth.reset_flat();
@@ -501,6 +542,7 @@ impl Cloth {
             pad.was_pressing = false;
         }
         self.accum_s = 0.0;
+        self.weights_dirty = true;
     }
 
     /// The parameters this cloth was built with.
@@ -613,6 +655,7 @@ impl Cloth {
                     self.anchor_m[k] = local;
                     self.inv_mass[k] = 0.0;
                     self.pads[i].attached.push(k as u32);
+                    self.weights_dirty = true;
                 }
             }
         } else if !pad.pressing && self.pads[i].was_pressing {
@@ -621,6 +664,7 @@ impl Cloth {
                 self.owner[k] = FREE;
                 self.inv_mass[k] = inv;
             }
+            self.weights_dirty = true;
             self.pads[i].attached.clear();
             self.pads[i].force_n = [0.0; 3];
             self.pads[i].torque_z_nm = 0.0;
@@ -655,15 +699,14 @@ impl Cloth {
             }
         }
 
+        if self.weights_dirty {
+            self.update_weights();
+        }
         self.update_bend_targets();
-        let inv_dt2 = 1.0 / (dt * dt);
-        let bend = self.params.bend_stiffness;
         for _ in 0..self.params.iterations {
             for e in &self.edges {
                 let (a, b) = (e.a as usize, e.b as usize);
-                let (wa, wb) = (self.inv_mass[a], self.inv_mass[b]);
-                let w = wa + wb;
-                if w == 0.0 {
+                if e.ka == 0.0 && e.kb == 0.0 {
                     continue;
                 }
                 let pa = self.pos[a];
@@ -673,28 +716,17 @@ impl Cloth {
                 if len < 1e-12 {
                     continue;
                 }
-                // XPBD without the lambda memory: the compliance term keeps the physical
-                // stiffness, and with these masses it is nearly rigid per iteration anyway.
-                let alpha = inv_dt2 / e.stiffness_n_per_m;
-                let s = (len - e.rest_m) / ((w + alpha) * len);
-                let (sa, sb) = (wa * s, wb * s);
+                let s = (len - e.rest_m) / len;
+                let (sa, sb) = (e.ka * s, e.kb * s);
                 self.pos[a] = [pa[0] + sa * d[0], pa[1] + sa * d[1], pa[2] + sa * d[2]];
                 self.pos[b] = [pb[0] - sb * d[0], pb[1] - sb * d[1], pb[2] - sb * d[2]];
             }
-            if bend > 0.0 {
-                for (t, kink) in self.bends.iter().zip(&self.bend_target_m) {
-                    let (a, m, b) = (t[0] as usize, t[1] as usize, t[2] as usize);
-                    let (wa, wm, wb) = (self.inv_mass[a], self.inv_mass[m], self.inv_mass[b]);
-                    let w = wm + 0.25 * (wa + wb);
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let c = self.pos[m][2] - 0.5 * (self.pos[a][2] + self.pos[b][2]) - kink;
-                    let s = bend * c / w;
-                    self.pos[m][2] -= wm * s;
-                    self.pos[a][2] += 0.5 * wa * s;
-                    self.pos[b][2] += 0.5 * wb * s;
-                }
+            for (t, kink) in self.bends.iter().zip(&self.bend_target_m) {
+                let (a, m, b) = (t.a as usize, t.m as usize, t.b as usize);
+                let c = self.pos[m][2] - 0.5 * (self.pos[a][2] + self.pos[b][2]) - kink;
+                self.pos[m][2] -= t.km * c;
+                self.pos[a][2] += t.ka * c;
+                self.pos[b][2] += t.kb * c;
             }
             for k in 0..self.pos.len() {
                 let f = self.floor_m[k];
@@ -760,7 +792,7 @@ impl Cloth {
             if gain <= 0.0 {
                 continue;
             }
-            let (a, m, b) = (t[0] as usize, t[1] as usize, t[2] as usize);
+            let (a, m, b) = (t.a as usize, t.m as usize, t.b as usize);
             let len = |i: usize, j: usize| {
                 let (p, q) = (self.pos[i], self.pos[j]);
                 ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
@@ -770,6 +802,38 @@ impl Cloth {
                 *target = gain * (strain - dead) * h * self.buckle_bias[m];
             }
         }
+    }
+
+    /// Recomputes the constraints' correction shares after a press or lift changed the masses.
+    fn update_weights(&mut self) {
+        let inv_dt2 = 1.0 / (self.substep_s * self.substep_s);
+        for e in &mut self.edges {
+            let (wa, wb) = (self.inv_mass[e.a as usize], self.inv_mass[e.b as usize]);
+            // XPBD without the lambda memory: the compliance term keeps the physical stiffness,
+            // and with these masses it is nearly rigid per iteration anyway.
+            let alpha = inv_dt2 / e.stiffness_n_per_m;
+            let w = wa + wb;
+            (e.ka, e.kb) = if w > 0.0 {
+                (wa / (w + alpha), wb / (w + alpha))
+            } else {
+                (0.0, 0.0)
+            };
+        }
+        let bend = self.params.bend_stiffness;
+        for t in &mut self.bends {
+            let (wa, wm, wb) = (
+                self.inv_mass[t.a as usize],
+                self.inv_mass[t.m as usize],
+                self.inv_mass[t.b as usize],
+            );
+            let w = wm + 0.25 * (wa + wb);
+            (t.ka, t.km, t.kb) = if w > 0.0 && bend > 0.0 {
+                (0.5 * bend * wa / w, bend * wm / w, 0.5 * bend * wb / w)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+        }
+        self.weights_dirty = false;
     }
 
     /// Sums the pull of the grid edges that leave pad `i`'s patch, then lets the patch slip
