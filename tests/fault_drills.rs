@@ -161,8 +161,8 @@ fn a_correction_far_outside_the_task_space_is_clamped_and_the_arms_stay_in_the_b
                 }
             }
             if let Some(t) = truth {
-                for a in 0..NUM_ARMS {
-                    let d = pose_delta(&reference[a], &t.flange_pose_base[a]);
+                for (r, p) in reference.iter().zip(&t.flange_pose_base) {
+                    let d = pose_delta(r, p);
                     worst[0] = worst[0].max(d[0].abs() * 1e3);
                     worst[1] = worst[1].max(d[1].abs() * 1e3);
                     worst[2] = worst[2].max(d[5].abs().to_degrees());

@@ -17,6 +17,16 @@ use std::time::{Duration, Instant};
 
 type CommandClient = Client<Svc, OperatorCommand, (), CommandReply, ()>;
 
+type Commands = ReqRes<OperatorCommand, CommandReply>;
+type Services = (
+    PubSub<SimTruth>,
+    PubSub<ControllerStatus>,
+    PubSub<RobotState>,
+    PubSub<PoseCorrection>,
+    Commands,
+    Commands,
+);
+
 pub struct Seat {
     pub truth: Option<SimTruth>,
     pub status: Option<ControllerStatus>,
@@ -28,14 +38,7 @@ pub struct Seat {
     controller: CommandClient,
     perception: CommandClient,
     seq: u64,
-    _services: (
-        PubSub<SimTruth>,
-        PubSub<ControllerStatus>,
-        PubSub<RobotState>,
-        PubSub<PoseCorrection>,
-        ReqRes<OperatorCommand, CommandReply>,
-        ReqRes<OperatorCommand, CommandReply>,
-    ),
+    _services: Services,
     _node: iceoryx2::prelude::Node<Svc>,
 }
 
