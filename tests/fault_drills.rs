@@ -185,3 +185,171 @@ fn a_correction_far_outside_the_task_space_is_clamped_and_the_arms_stay_in_the_b
     );
     assert!(clamped_seen, "the status never reported TARGET_CLAMPED");
 }
+
+/// The model perception runs in the drills: the shipped one, or the plumbing model until it exists.
+fn model_dir() -> String {
+    let root = env!("CARGO_MANIFEST_DIR");
+    ["models/definet-small", "models/definet-small-synthetic"]
+        .iter()
+        .map(|m| format!("{root}/{m}"))
+        .find(|d| std::path::Path::new(d).join("encoder.onnx").exists())
+        .expect("a model folder under models/")
+}
+
+fn perception(prefix: &str, cache: &std::path::Path) -> Proc {
+    Proc::spawn(
+        "perception",
+        &[
+            "run",
+            "--prefix",
+            prefix,
+            "--model",
+            &model_dir(),
+            "--target-cache",
+            &cache.to_string_lossy(),
+        ],
+    )
+}
+
+/// World, controller and perception up; target captured; servoing on the CNN's corrections.
+fn servoing_cell(prefix: &str, cache: &std::path::Path) -> (Seat, Proc, Proc, Proc) {
+    let (mut seat, w, c) = armed_cell(prefix);
+    let p = perception(prefix, cache);
+    assert!(
+        seat.wait(UP, |s| s
+            .status
+            .is_some_and(|st| st.corrections_received > 0)),
+        "no corrections from perception"
+    );
+    let deadline = std::time::Instant::now() + UP;
+    while seat
+        .perception(CommandKind::CaptureTarget)
+        .is_none_or(|r| r.accepted == 0)
+    {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "perception never captured the target"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(seat.controller_until_accepted(
+        CommandKind::Servo,
+        ServoLaw::Cnn,
+        [Pose::default(); 2],
+        UP
+    ));
+    assert!(
+        seat.wait(UP, |s| s.mode() == Some(ControllerMode::Servoing)
+            && s.status
+                .is_some_and(|st| st.correction_age_ns < 100_000_000)),
+        "never servoing on fresh corrections"
+    );
+    (seat, w, c, p)
+}
+
+/// Watches the commanded joint velocities for `d`: the largest fraction of its limit, and the
+/// largest magnitude over the last `tail`.
+fn watch_commands(seat: &mut Seat, d: Duration, tail: Duration) -> (f64, f64) {
+    let limits = qd_limits();
+    let mut worst = 0.0f64;
+    let mut tail_max = 0.0f64;
+    let start = std::time::Instant::now();
+    seat.watch_for(d, |s, _| {
+        let in_tail = start.elapsed() + tail >= d;
+        for arm in &s.arms {
+            for (j, v) in arm.qd_cmd_rad_s.iter().enumerate() {
+                worst = worst.max(v.abs() / limits[j]);
+                if in_tail {
+                    tail_max = tail_max.max(v.abs());
+                }
+            }
+        }
+    });
+    (worst, tail_max)
+}
+
+fn stale_hold(seat: &Seat) -> bool {
+    seat.mode() == Some(ControllerMode::Holding)
+        && seat
+            .status
+            .is_some_and(|s| s.safety_bits & ipc_types::safety::STALE_CORRECTION != 0)
+}
+
+#[test]
+fn perception_killed_mid_servo_halts_the_arms_smoothly_and_a_restart_resumes() {
+    let _one = serial();
+    let prefix = unique_prefix("perkill");
+    let cache = std::env::temp_dir().join(format!("{prefix}.target"));
+    let (mut seat, _w, _c, per) = servoing_cell(&prefix, &cache);
+    per.kill();
+    // Stale after 100 ms, then a smooth halt: never over a limit, at rest by the end.
+    let (worst, tail) = watch_commands(
+        &mut seat,
+        Duration::from_millis(1500),
+        Duration::from_millis(300),
+    );
+    assert!(
+        worst <= 1.0 + 1e-9,
+        "a joint velocity command reached {worst} of its limit"
+    );
+    assert!(
+        tail < 1e-6,
+        "still commanding {tail} rad/s 1.2 s after perception died"
+    );
+    assert!(
+        stale_hold(&seat),
+        "not holding on stale corrections: {:?}",
+        seat.status
+    );
+
+    let _per2 = perception(&prefix, &cache);
+    assert!(
+        seat.wait(UP, |s| s.mode() == Some(ControllerMode::Servoing)
+            && s.status
+                .is_some_and(|st| st.correction_age_ns < 100_000_000)),
+        "servoing did not resume with the restarted perception: {:?}",
+        seat.status
+    );
+    let _ = std::fs::remove_file(&cache);
+}
+
+#[test]
+fn a_frozen_camera_makes_the_corrections_stale_and_the_arms_hold() {
+    let _one = serial();
+    let prefix = unique_prefix("freeze");
+    let cache = std::env::temp_dir().join(format!("{prefix}.target"));
+    let (mut seat, w, _c, _p) = servoing_cell(&prefix, &cache);
+    // SIGUSR1 freezes sim-world's camera: the same frame, header and all, from now on.
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(w.child.id() as libc::pid_t, libc::SIGUSR1);
+    }
+    let (worst, tail) = watch_commands(
+        &mut seat,
+        Duration::from_millis(1500),
+        Duration::from_millis(300),
+    );
+    assert!(
+        worst <= 1.0 + 1e-9,
+        "a joint velocity command reached {worst} of its limit"
+    );
+    assert!(
+        tail < 1e-6,
+        "still commanding {tail} rad/s with a frozen camera"
+    );
+    assert!(
+        stale_hold(&seat),
+        "not holding on a frozen camera: {:?}",
+        seat.status
+    );
+    // Thawed, the corrections are fresh again and servoing resumes.
+    // SAFETY: as above.
+    unsafe {
+        libc::kill(w.child.id() as libc::pid_t, libc::SIGUSR1);
+    }
+    assert!(
+        seat.wait(UP, |s| s.mode() == Some(ControllerMode::Servoing)),
+        "servoing did not resume after the camera thawed"
+    );
+    let _ = std::fs::remove_file(&cache);
+}

@@ -51,6 +51,48 @@ struct RunArgs {
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
+    /// Keep the captured target here (raw Mono8 with its size), and load it at start-up, so a
+    /// restarted perception goes on servoing to the same target.
+    #[arg(long)]
+    target_cache: Option<PathBuf>,
+}
+
+/// Writes the target frame as `width u32 LE, height u32 LE, pixels`.
+fn save_target(
+    path: &std::path::Path,
+    width: usize,
+    height: usize,
+    pixels: &[u8],
+) -> std::io::Result<()> {
+    let mut bytes = Vec::with_capacity(8 + pixels.len());
+    bytes.extend_from_slice(&(width as u32).to_le_bytes());
+    bytes.extend_from_slice(&(height as u32).to_le_bytes());
+    bytes.extend_from_slice(pixels);
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(tmp, path)
+}
+
+/// Reads a target written by [`save_target`].
+fn load_target(path: &std::path::Path) -> anyhow::Result<(usize, usize, Vec<u8>)> {
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("reading the target cache {}", path.display()))?;
+    anyhow::ensure!(
+        bytes.len() >= 8,
+        "{}: {} bytes, expected an 8-byte size header",
+        path.display(),
+        bytes.len()
+    );
+    let w = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]) as usize;
+    let h = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+    anyhow::ensure!(
+        bytes.len() == 8 + w * h,
+        "{}: {} pixel bytes for a {w}x{h} target, expected {}",
+        path.display(),
+        bytes.len() - 8,
+        w * h
+    );
+    Ok((w, h, bytes[8..].to_vec()))
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -108,6 +150,14 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             None
         }
     };
+    if let (Some(m), Some(path)) = (model.as_mut(), &args.target_cache)
+        && path.exists()
+    {
+        let (w, h, pixels) = load_target(path)?;
+        m.set_target(&Frame::new(w, h, &pixels))
+            .with_context(|| format!("setting the target from {}", path.display()))?;
+        eprintln!("perception: target restored from {}", path.display());
+    }
     let calibration = CellCalibration::sim_default();
     let ipc = PerceptionIpc::open(args.prefix.as_deref()).context("perception: opening IPC")?;
     eprintln!(
@@ -121,8 +171,9 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut controller_alive = false;
     let mut last_frame: Vec<u8> = Vec::with_capacity(ipc_types::services::MAX_FRAME_BYTES);
     let mut last_frame_size = (0usize, 0usize);
+    let mut last_frame_stamp: Option<u64> = None;
     let mut seq = 0u64;
-    let (mut rejected_frames, mut unmatched_frames, mut invalid) = (0u64, 0u64, 0u64);
+    let (mut rejected_frames, mut unused_frames, mut invalid) = (0u64, 0u64, 0u64);
 
     while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
         let received = ipc.drain_states(|s| {
@@ -155,6 +206,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 let frame = Frame::new(last_frame_size.0, last_frame_size.1, &last_frame);
                 match m.set_target(&frame) {
                     Ok(()) => {
+                        if let Some(path) = &args.target_cache
+                            && let Err(e) =
+                                save_target(path, last_frame_size.0, last_frame_size.1, &last_frame)
+                        {
+                            eprintln!(
+                                "perception: target captured, but not saved to {}: {e}",
+                                path.display()
+                            );
+                        }
                         eprintln!("perception: target captured");
                         CommandReply::new(cmd.seq, true, 0, RejectReason::None)
                     }
@@ -183,6 +243,12 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                     pixels.len()
                 );
             }
+            // A frozen camera repeats its last frame: nothing new to say about it, so the
+            // controller's corrections go stale as they should.
+            if last_frame_stamp.is_some_and(|t| header.stamp_ns <= t) {
+                return Ok(None);
+            }
+            last_frame_stamp = Some(header.stamp_ns);
             last_frame.clear();
             last_frame.extend_from_slice(pixels);
             last_frame_size = (header.width as usize, header.height as usize);
@@ -218,7 +284,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 ipc.publish_correction(&c)?;
                 seq += 1;
             }
-            Some(Ok(None)) => unmatched_frames += 1,
+            Some(Ok(None)) => unused_frames += 1,
             Some(Err(e)) => {
                 rejected_frames += 1;
                 if rejected_frames.is_power_of_two() {
@@ -229,7 +295,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     eprintln!(
-        "perception: stopped after {seq} corrections ({invalid} invalid), {rejected_frames} frames rejected, {unmatched_frames} without a matching robot state"
+        "perception: stopped after {seq} corrections ({invalid} invalid), {rejected_frames} frames rejected, {unused_frames} repeated or without a matching robot state"
     );
     Ok(())
 }

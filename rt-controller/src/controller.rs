@@ -483,7 +483,12 @@ impl Controller {
         if c.schema_version != SCHEMA_VERSION || c.valid == 0 {
             return 0;
         }
-        if self.correction_image_ns.is_some() && c.seq <= self.correction_seq {
+        // Older or repeated images are dropped by their capture stamp, not by `seq`: a
+        // restarted perception counts from zero again and must still be heard.
+        if self
+            .correction_image_ns
+            .is_some_and(|t| c.image_stamp_ns <= t)
+        {
             return 0;
         }
         let finite = c.delta.iter().flatten().all(|v| v.is_finite());

@@ -6,6 +6,8 @@
 //! render thread (never in the stepping loop) straight into a loaned shared-memory frame, and
 //! at 100 Hz it publishes the ground truth (`SimTruth`) that only a simulator has.
 //!
+//! SIGUSR1 toggles a camera freeze (the last frame repeated, header and all): a fault drill.
+//!
 //! Stamps are `CLOCK_MONOTONIC` nanoseconds read when the inputs are sampled, as a real drive
 //! bus and a real camera driver stamp theirs, so the controller's, perception's and the
 //! world's stamps share one clock. When the process was descheduled and the pacer skipped
@@ -54,9 +56,15 @@ struct Args {
 const MAX_CATCH_UP: u64 = 10;
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// Fault injection: while set, the camera repeats its last frame, header and all.
+static FROZEN: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
+}
+
+extern "C" fn on_freeze(_: libc::c_int) {
+    FROZEN.fetch_xor(true, Ordering::SeqCst);
 }
 
 /// `CLOCK_MONOTONIC` in nanoseconds.
@@ -90,6 +98,8 @@ fn main() -> anyhow::Result<()> {
     unsafe {
         libc::signal(libc::SIGINT, handler as libc::sighandler_t);
         libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+        let freeze: extern "C" fn(libc::c_int) = on_freeze;
+        libc::signal(libc::SIGUSR1, freeze as libc::sighandler_t);
     }
 
     let period_ns = 1_000_000_000 / u64::from(args.rate_hz);
@@ -233,19 +243,23 @@ fn render_loop(
         .create()
         .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
     let mut rendered = 0u64;
+    let mut last = vec![0u8; w * h];
+    let mut last_header = FrameHeader::mono8(w as u32, h as u32, 0, 0);
     while let Ok(job) = jobs.recv() {
         let mut sample = publisher
             .loan_slice_uninit(w * h)
             .map_err(|e| anyhow::anyhow!("loaning a frame: {e:?}"))?;
-        *sample.user_header_mut() = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
-        // The renderer writes every pixel; zero-filling first costs one pass over the frame
-        // and keeps this free of unsafe code.
-        let mut sample = sample.write_from_fn(|_| 0u8);
-        camera.render(&job.cloth, &job.pads, job.seq, sample.payload_mut());
+        let frozen = FROZEN.load(Ordering::Relaxed) && rendered > 0;
+        if !frozen {
+            last_header = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
+            camera.render(&job.cloth, &job.pads, job.seq, &mut last);
+            rendered += 1;
+        }
+        *sample.user_header_mut() = last_header;
         sample
+            .write_from_slice(&last)
             .send()
             .map_err(|e| anyhow::anyhow!("sending a frame: {e:?}"))?;
-        rendered += 1;
         if free.send(job).is_err() {
             break;
         }
