@@ -42,6 +42,8 @@ class Dataset:
     roi_mask: np.ndarray | None
     recipe: dict = field(default_factory=dict)
     episode: np.ndarray | None = None  # press-down index per pair, for a split that never shares an episode
+    # Captured states (image index, pose, wrench) per episode in capture order, when the format has them.
+    states: dict | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -115,6 +117,15 @@ def load_collect_v1(root: str, meta_all: dict) -> Dataset:
     mask = (records(files.get("roi_mask", "roi_mask.u8"), 1)[0] > 127).astype(np.uint8)
     delta = np.array([p["label"] for p in pairs], dtype=np.float64).reshape(n, 2, 6)
     delta[..., 3:] = wrap_angle(delta[..., 3:])
+    # The captures of each episode: state 0 is the current image of step 1, state j the target of step j.
+    states: dict = {}
+    for i, p in enumerate(pairs):
+        e, j = int(p["episode"]), int(p["step"])
+        st = states.setdefault(e, {})
+        if j == 1:
+            st[0] = (n + i, np.array(p["pose_current"], dtype=np.float64), np.array(p["wrench_current"], dtype=np.float64))
+        st[j] = (i, np.array(p["pose_target"], dtype=np.float64), np.array(p["wrench_target"], dtype=np.float64))
+    states = {e: [st[k] for k in sorted(st)] for e, st in states.items()}
     return Dataset(
         images=np.concatenate([tgt, cur]),
         target=np.arange(n, dtype=np.int64),
@@ -125,6 +136,43 @@ def load_collect_v1(root: str, meta_all: dict) -> Dataset:
         roi_mask=mask,
         recipe={k: v for k, v in meta.items() if k not in ("images",)},
         episode=np.array([p["episode"] for p in pairs], dtype=np.int64),
+        states=states,
+    )
+
+
+def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
+    """Every ordered pair (current i, target k), i != k, of the captures within each given episode:
+    5 captures give 20 pairs where Algorithm 1 forms 4 (j-1 -> j). The label is pose_k - pose_i
+    (angles wrapped), the pose and wrench inputs those of capture i, exactly as Algorithm 1 labels
+    its pairs. Shares d's images."""
+    if d.states is None:
+        raise ValueError("dataset has no per-episode states")
+    tgt, cur, poses, wr, de, ep = [], [], [], [], [], []
+    for e in episodes:
+        st = d.states.get(int(e), [])
+        for i, (ii, pi, fi) in enumerate(st):
+            for k, (ik, pk, _fk) in enumerate(st):
+                if i == k:
+                    continue
+                dl = pk - pi
+                dl[:, 3:] = wrap_angle(dl[:, 3:])
+                tgt.append(ik)
+                cur.append(ii)
+                poses.append(pi)
+                wr.append(fi)
+                de.append(dl)
+                ep.append(e)
+    return Dataset(
+        images=d.images,
+        target=np.array(tgt, dtype=np.int64),
+        current=np.array(cur, dtype=np.int64),
+        poses=np.array(poses),
+        wrenches=np.array(wr),
+        delta=np.array(de),
+        roi_mask=d.roi_mask,
+        recipe=d.recipe,
+        episode=np.array(ep, dtype=np.int64),
+        states=d.states,
     )
 
 
@@ -206,8 +254,12 @@ def load_many(roots: list[str]) -> Dataset:
     if any(m is None for m in masks) or any(not np.array_equal(masks[0], m) for m in masks[1:]):
         raise ValueError(f"datasets {roots} do not share one ROI mask")
     images, tgt, cur, ep = [], [], [], []
+    states: dict | None = {} if all(p.states is not None for p in parts) else None
     off_img, off_ep = 0, 0
     for p in parts:
+        if states is not None:
+            for e, st in p.states.items():
+                states[e + off_ep] = [(ii + off_img, po, wr) for ii, po, wr in st]
         images.append(p.images)
         tgt.append(p.target + off_img)
         cur.append(p.current + off_img)
@@ -228,4 +280,5 @@ def load_many(roots: list[str]) -> Dataset:
         roi_mask=masks[0],
         recipe=recipe,
         episode=np.concatenate(ep),
+        states=states,
     )

@@ -302,6 +302,12 @@ def train(args) -> None:
     print(f"loaded {d.n_pairs} pairs, {d.images.shape[0]} images {d.image_shape} in {time.time() - t0:.1f}s", flush=True)
     tr, va = split_by_episode(d, args.val_frac, args.seed)
     spec = fit_spec(d, tr, use_ft)
+    # Training set: Algorithm 1's pairs, or every ordered pair of captures within the training episodes.
+    dt, tr_idx = d, tr
+    if args.all_pairs and d.states is not None:
+        dt = ds.all_ordered_pairs(d, np.unique(d.episode[tr]))
+        tr_idx = np.arange(dt.n_pairs)
+        print(f"training on all ordered pairs within episodes: {dt.n_pairs} (Algorithm 1 gives {len(tr)})", flush=True)
     spec["preprocess"] = preprocess_spec(d)
     spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
     net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft)
@@ -314,21 +320,24 @@ def train(args) -> None:
     deadline = t0 + args.max_minutes * 60.0 if args.max_minutes > 0 else float("inf")
     for epoch in range(args.epochs):
         net.train()
-        perm = rng.permutation(tr)
+        perm = rng.permutation(tr_idx)
         tl, n = 0.0, 0
         te = time.time()
         for s in range(0, len(perm), args.batch):
             b = perm[s : s + args.batch]
-            cur, tgt, poses, forces = batch_tensors(d, b, spec, use_ft)
-            loss = eq3_loss(net(cur, tgt, poses, forces), norm_delta(d.delta[b], spec), weights)
+            cur, tgt, poses, forces = batch_tensors(dt, b, spec, use_ft)
+            loss = eq3_loss(net(cur, tgt, poses, forces), norm_delta(dt.delta[b], spec), weights)
             opt.zero_grad()
             loss.backward()
             opt.step()
             tl += float(loss.detach()) * len(b)
             n += len(b)
+            if time.time() > deadline:
+                print(f"time budget of {args.max_minutes} min reached inside epoch {epoch + 1} after {n} samples", flush=True)
+                break
         vl, _, err = evaluate(net, d, va, spec, use_ft)
         mae = per_axis_mae(err)
-        history.append({"epoch": epoch + 1, "train_loss": tl / n, "val_loss": vl, "val_mae": mae, "seconds": time.time() - te})
+        history.append({"epoch": epoch + 1, "train_samples": n, "train_loss": tl / n, "val_loss": vl, "val_mae": mae, "seconds": time.time() - te})
         print(
             f"epoch {epoch + 1:3d} train {tl / n:.4f} val {vl:.4f}  "
             f"A x {mae['arm_a']['x_mm']:.2f} y {mae['arm_a']['y_mm']:.2f} mm rz {mae['arm_a']['rz_deg']:.2f} deg  "
@@ -339,7 +348,7 @@ def train(args) -> None:
         if vl < best[0]:
             best = (vl, epoch + 1)
             torch.save({"state_dict": net.state_dict(), "spec": spec, "config": config(args)}, os.path.join(args.out, "checkpoint.pt"))
-        write_metrics(args, d, tr, va, spec, history, best, use_ft)
+        write_metrics(args, d, tr, va, spec, history, best, use_ft, int(len(tr_idx)))
         if time.time() > deadline:
             print(f"time budget of {args.max_minutes} min reached after epoch {epoch + 1}", flush=True)
             break
@@ -351,7 +360,7 @@ def config(args) -> dict:
     return {k: v for k, v in vars(args).items() if k != "func"}
 
 
-def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
+def write_metrics(args, d, tr, va, spec, history, best, use_ft, n_train_samples) -> None:
     zero_err = -d.delta[va]  # predicting "no motion": the baseline any model must beat
     best_row = next((h for h in history if h["epoch"] == best[1]), history[-1])
     m = {
@@ -363,6 +372,8 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft) -> None:
             "images": int(d.images.shape[0]),
             "image_shape": list(d.image_shape),
             "train_pairs": int(len(tr)),
+            "train_samples_per_epoch": n_train_samples,
+            "train_sampling": "all ordered pairs of captures within each training episode (20 per press for 5 captures)" if args.all_pairs else "Algorithm 1 pairs",
             "val_pairs": int(len(va)),
             "split": f"by press-down episode, {args.val_frac:.0%} held out, seed {args.seed}",
             "recipe": d.recipe,
@@ -504,6 +515,7 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=1.0, help="Adadelta learning rate")
     t.add_argument("--loss-weights", type=float, nargs=4, default=[1.0, 1.0, 1.0, 1.0], metavar=("ALPHA", "BETA", "GAMMA", "EPSILON"))
+    t.add_argument("--algorithm1-pairs-only", dest="all_pairs", action="store_false", help="train on Algorithm 1's 4 pairs per press only (default: all 20 ordered pairs of the 5 captures)")
     t.add_argument("--val-frac", type=float, default=0.15)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
