@@ -40,9 +40,6 @@ pub struct DlsSolution {
     pub condition: f64,
     /// Damping `k` used.
     pub damping: f64,
-    /// Left singular vector of the smallest singular value (normalised twist space): the
-    /// task direction that is being lost.
-    pub weakest_direction: Vector6<f64>,
 }
 
 /// SVD iteration bound: the 6x6 Golub-Kahan iteration converges in far fewer sweeps.
@@ -99,11 +96,10 @@ pub fn dls_solve(j: &Matrix6<f64>, twist: &Vector6<f64>, p: &DlsParams) -> Optio
     if !jn.iter().all(|v| v.is_finite()) || !twist.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let svd = SVD::try_new(jn, true, true, f64::EPSILON, SVD_MAX_ITER)?;
-    let u = svd.u?;
-    let vt = svd.v_t?;
-    let s = svd.singular_values;
-    let (smin, smax) = min_max(&s);
+    // Singular values only (no U, V): they schedule the damping and give the condition
+    // number; the solve itself is a Cholesky of the damped 6x6 normal matrix.
+    let svd = SVD::try_new(jn, false, false, f64::EPSILON, SVD_MAX_ITER)?;
+    let (smin, smax) = min_max(&svd.singular_values);
     let k2 = if smin < p.sigma_threshold {
         let r = smin / p.sigma_threshold;
         (1.0 - r * r) * p.damping_max * p.damping_max
@@ -114,20 +110,9 @@ pub fn dls_solve(j: &Matrix6<f64>, twist: &Vector6<f64>, p: &DlsParams) -> Optio
     for r in 0..3 {
         xn[r] /= l;
     }
-    // q_dot = V diag(s / (s^2 + k^2)) U^T xn
-    let mut weakest = 0;
-    let mut qd = Vector6::zeros();
-    for i in 0..6 {
-        if s[i] < s[weakest] {
-            weakest = i;
-        }
-        let denom = s[i] * s[i] + k2;
-        if denom <= f64::MIN_POSITIVE {
-            continue;
-        }
-        let coeff = s[i] / denom * u.column(i).dot(&xn);
-        qd += vt.row(i).transpose() * coeff;
-    }
+    let a = jn * jn.transpose() + Matrix6::identity() * k2;
+    let chol = a.cholesky()?;
+    let qd = jn.transpose() * chol.solve(&xn);
     if !qd.iter().all(|v| v.is_finite()) {
         return None;
     }
@@ -140,7 +125,6 @@ pub fn dls_solve(j: &Matrix6<f64>, twist: &Vector6<f64>, p: &DlsParams) -> Optio
             f64::INFINITY
         },
         damping: k2.sqrt(),
-        weakest_direction: u.column(weakest).into_owned(),
     })
 }
 

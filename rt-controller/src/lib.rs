@@ -19,6 +19,7 @@
 // arrays would hide the arithmetic.
 #![allow(clippy::needless_range_loop)]
 
+pub mod app;
 pub mod config;
 pub mod controller;
 pub mod hal_io;
