@@ -7,8 +7,6 @@
 //!   against the contract at start-up, caches the target's pooled features and runs one encoder and one
 //!   head per frame; a non-finite output is returned as invalid, a frame of the wrong size is rejected.
 //! - [`cli_infer`]: `perception infer`, one inference from PNG files, printed as JSON.
-//! - [`cell`]: the cell calibration between the arms' frames and the table frame the network was
-//!   trained in.
 //! - `ipc`: the process's iceoryx2 side.
 //!
 //! # Features
@@ -30,7 +28,6 @@
 //! # Ok::<(), perception::model::ModelError>(())
 //! ```
 
-pub mod cell;
 pub mod cli_infer;
 pub mod ipc;
 pub mod model;

@@ -9,7 +9,6 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use ipc_types::{CommandKind, CommandReply, Encoding, PoseCorrection, RejectReason, RobotState};
-use perception::cell::CellCalibration;
 use perception::ipc::PerceptionIpc;
 use perception::model::{Definet, LoadOptions};
 use perception::preprocess::Frame;
@@ -158,7 +157,6 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             .with_context(|| format!("setting the target from {}", path.display()))?;
         eprintln!("perception: target restored from {}", path.display());
     }
-    let calibration = CellCalibration::sim_default();
     let ipc = PerceptionIpc::open(args.prefix.as_deref()).context("perception: opening IPC")?;
     eprintln!(
         "perception: services open, schema version {}",
@@ -262,15 +260,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             c.publish_stamp_ns = history.back().map_or(state.stamp_ns, |s| s.stamp_ns);
             if let Some(m) = model.as_mut().filter(|m| m.has_target()) {
                 let t0 = Instant::now();
-                let poses = core::array::from_fn(|a| calibration.arms[a].pad_pose_cell(&state.arms[a].ee_pose));
-                let forces = core::array::from_fn(|a| {
-                    calibration.arms[a].pad_wrench_cell(&state.arms[a].ee_pose, &state.arms[a].wrench)
-                });
+                // The model was trained on what the controller publishes: each flange pose in
+                // its arm's base frame and each F/T reading in its sensor frame.
+                let poses = state.arms.map(|a| a.ee_pose.to_array());
+                let forces = state.arms.map(|a| a.wrench.to_array());
                 let out = m.infer(&Frame::new(last_frame_size.0, last_frame_size.1, pixels), &poses, &forces)?;
                 c.inference_ns = t0.elapsed().as_nanos() as u64;
                 c.model_id = m.model_id();
                 if out.is_valid() {
-                    c.delta = core::array::from_fn(|a| calibration.arms[a].delta_to_base(&out.delta[a]));
+                    c.delta = out.delta;
                     c.valid = c.delta.iter().flatten().all(|v| v.is_finite()) as u8;
                 }
             }

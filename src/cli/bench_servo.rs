@@ -28,7 +28,6 @@ use hal::kinematics::pose_delta;
 use ipc_types::{
     CommandKind, ControllerMode, NUM_ARMS, OperatorCommand, Pose, PoseCorrection, ServoLaw,
 };
-use perception::cell::CellCalibration;
 use perception::model::{Definet, LoadOptions};
 use perception::preprocess::Frame;
 use rt_controller::config::Config;
@@ -172,7 +171,6 @@ type Cell = HalCell<LockstepCell>;
 struct Loop {
     camera: Camera,
     perceiver: Perceiver,
-    calibration: CellCalibration,
     frame: Vec<u8>,
     target_frame: Vec<u8>,
     target: [Pose; NUM_ARMS],
@@ -238,16 +236,12 @@ impl CycleHook<Cell> for Loop {
                 // What the controller would publish: measured poses and the F/T readings.
                 let measured: [Pose; NUM_ARMS] =
                     core::array::from_fn(|a| world.model().pose(&state[a].joints.q_rad));
-                let cal = &self.calibration;
-                let p = core::array::from_fn(|a| cal.arms[a].pad_pose_cell(&measured[a]));
-                let f = core::array::from_fn(|a| {
-                    cal.arms[a].pad_wrench_cell(&measured[a], &state[a].ft.wrench)
-                });
+                let p = measured.map(|m| m.to_array());
+                let f = core::array::from_fn(|a| state[a].ft.wrench.to_array());
                 let t0 = Instant::now();
                 match m.infer(&Frame::new(640, 480, &self.frame), &p, &f) {
                     Ok(out) if out.is_valid() => {
-                        c.delta =
-                            core::array::from_fn(|a| cal.arms[a].delta_to_base(&out.delta[a]));
+                        c.delta = out.delta;
                         c.valid = 1;
                     }
                     Ok(_) => {}
@@ -334,7 +328,6 @@ fn episode(
     let hook = Loop {
         camera: Camera::new(CameraParams::default())?,
         perceiver,
-        calibration: CellCalibration::sim_default(),
         frame: vec![0; 640 * 480],
         target_frame: vec![0; 640 * 480],
         target: [Pose::default(); NUM_ARMS],
@@ -381,23 +374,18 @@ fn episode(
         m.set_target(&Frame::new(640, 480, &r.hook.target_frame))?;
     }
 
-    // Perturb with PBVS, from the cell-frame scenario moves.
-    let cal = CellCalibration::sim_default();
+    // Perturb with PBVS. The scenarios are moves of the pads on the table (cell frame); each
+    // goes into its arm's base frame through the mounting (bases are yawed, z stays vertical).
     let moves = perturbation(scenario, seed);
     let mut goal = target;
-    for a in 0..NUM_ARMS {
-        let m = moves[a];
-        let d = cal.arms[a].delta_to_base(&[
-            m[0] * 1e-3,
-            m[1] * 1e-3,
-            0.0,
-            0.0,
-            0.0,
-            m[2].to_radians(),
-        ]);
-        goal[a].pos_m[0] += d[0];
-        goal[a].pos_m[1] += d[1];
-        goal[a].rot_rad[2] += d[5];
+    for arm in ArmId::ALL {
+        let [dx, dy, drz] = moves[arm.index()];
+        let d: nalgebra::Vector3<f64> = sim_hal::base_in_cell(arm).rotation.inverse()
+            * nalgebra::Vector3::new(dx * 1e-3, dy * 1e-3, 0.0);
+        let g = &mut goal[arm.index()];
+        g.pos_m[0] += d.x;
+        g.pos_m[1] += d.y;
+        g.rot_rad[2] += drz.to_radians();
     }
     let reply = r
         .controller
