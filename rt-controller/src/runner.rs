@@ -75,14 +75,29 @@ pub struct SimClock {
     pub now_ns: u64,
     /// Added to every wake-up (a model of scheduling latency).
     pub wake_delay_ns: u64,
-    /// Added on every [`Clock::now_ns`] call after a wake-up (a model of compute time).
+    /// Time one cycle's work takes: the first [`Clock::now_ns`] after a wake-up returns the
+    /// wake-up time, later ones that time plus this.
     pub compute_ns: u64,
+    pending_ns: u64,
+}
+
+impl SimClock {
+    /// A clock at `now_ns` with no injected delays.
+    pub const fn at(now_ns: u64) -> Self {
+        Self {
+            now_ns,
+            wake_delay_ns: 0,
+            compute_ns: 0,
+            pending_ns: 0,
+        }
+    }
 }
 
 impl Clock for SimClock {
     fn now_ns(&mut self) -> u64 {
         let t = self.now_ns;
-        self.now_ns += self.compute_ns;
+        self.now_ns += self.pending_ns;
+        self.pending_ns = 0;
         t
     }
 
@@ -91,6 +106,7 @@ impl Clock for SimClock {
             self.now_ns = deadline_ns;
         }
         self.now_ns += self.wake_delay_ns;
+        self.pending_ns = self.compute_ns;
     }
 }
 

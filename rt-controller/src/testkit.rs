@@ -199,10 +199,7 @@ pub fn runner(p: Params, start: [PoseVec; NUM_ARMS], goal: [PoseVec; NUM_ARMS]) 
     let q0 = [q_at(0, &start[0]), q_at(1, &start[1])];
     let bus = PlantBus::new(q0, p.period_ns);
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal[a]));
-    let clock = SimClock {
-        now_ns: 1_000_000_000,
-        ..SimClock::default()
-    };
+    let clock = SimClock::at(1_000_000_000);
     Runner::new(
         Controller::new(p),
         clock,

@@ -755,3 +755,63 @@ fn ibvs_converges_on_a_point_feature() {
     }
     let _ = (PI, axis::PAPER);
 }
+
+// ---- loop timing ----
+
+#[test]
+fn overruns_are_counted_and_skipped_not_caught_up() {
+    let mut r = runner(default_params(), [Z, Z], [Z, Z]);
+    r.clock.wake_delay_ns = 20_000;
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let limits = crate::runner::RunLimits {
+        max_cycles: 100,
+        ..Default::default()
+    };
+    r.run(&limits, &stop);
+    assert_eq!(r.stats.overruns, 0);
+    let s = r.stats.wake_latency.summary();
+    assert!((19_000..=21_000).contains(&s.p50_ns), "{s:?}");
+    // Each cycle now takes 2.5 periods: two deadlines are missed and skipped every cycle.
+    r.clock.compute_ns = 2_500_000;
+    let t0 = r.clock.now_ns;
+    let limits = crate::runner::RunLimits {
+        max_cycles: 5,
+        ..Default::default()
+    };
+    r.run(&limits, &stop);
+    assert_eq!(r.stats.overruns, 10);
+    assert_eq!(r.stats.consecutive_overruns, 5);
+    let elapsed = r.clock.now_ns - t0;
+    assert!(
+        elapsed >= 14_000_000,
+        "5 cycles took {elapsed} ns: no burst"
+    );
+    let compute = r.stats.compute.summary();
+    assert!(compute.max_ns >= 2_500_000);
+}
+
+#[test]
+fn the_exit_summary_has_the_contract_keys() {
+    let mut r = runner(default_params(), [Z, Z], [Z, Z]);
+    run_cycles(&mut r, 20, |_| {});
+    r.cell.cell.bus_mut().wrench[1].torque_nm = [0.0, 0.0, 9.0];
+    run_cycles(&mut r, 2, |_| {});
+    let json = r.summary().to_json().expect("serialises");
+    let v: serde_json::Value = serde_json::from_str(&json).expect("valid JSON");
+    for k in [
+        "cycles",
+        "overruns",
+        "faults",
+        "wake_latency_us",
+        "compute_us",
+    ] {
+        assert!(v.get(k).is_some(), "{k} missing in {json}");
+    }
+    for k in ["p50", "p99", "p999", "max"] {
+        assert!(v["wake_latency_us"].get(k).is_some() && v["compute_us"].get(k).is_some());
+    }
+    assert_eq!(v["cycles"], 22);
+    assert_eq!(v["faults"][0]["cause"], "force_limit");
+    assert_eq!(v["faults"][0]["arm"], 1);
+    assert!(r.summary().to_text().contains("force_limit"));
+}

@@ -240,10 +240,7 @@ fn the_full_loop_body_allocates_nothing_over_100k_cycles() {
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal_off[a]));
     let mut r = Runner::new(
         Controller::new(p),
-        SimClock {
-            now_ns: 1_000_000,
-            ..SimClock::default()
-        },
+        SimClock::at(1_000_000),
         bus,
         ipc,
         Oracle::new(goals),
@@ -281,10 +278,7 @@ fn converge_case<C: sim_hal::contact::ContactModel>(
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal_off[a]));
     let mut r = Runner::new(
         Controller::new(p),
-        SimClock {
-            now_ns: 1_000_000,
-            ..SimClock::default()
-        },
+        SimClock::at(1_000_000),
         bus,
         NoMessages,
         Oracle::new(goals),
