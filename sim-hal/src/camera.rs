@@ -10,8 +10,9 @@
 //!   projects a checker whose squares are [`CameraParams::checker_m`] on the flat table. A point
 //!   of the cloth at height z takes the parity of the table point its projector ray would hit,
 //!   so heights shift and bend the pattern as in the paper's Fig. 4.
-//! - Per pixel: the cloth mesh is rasterised with a depth buffer; the hit point's position and
-//!   normal are interpolated from the vertices; the brightness is Lambertian
+//! - Per pixel: the cloth mesh is rasterised with a depth buffer; each vertex's checker
+//!   coordinates (its projector ray's table point) and Lambertian factor (from the
+//!   area-weighted vertex normal) are interpolated to the pixel; the brightness is Lambertian
 //!   (`albedo * (ambient + direct * lit * max(0, n . l))`, `l` toward the projector, `lit` 1 on
 //!   bright squares and `projector_dark` on dark ones). The table shows outside the cloth,
 //!   darker, under the same pattern. Pads are drawn as dark discs at the height of their top.
@@ -168,6 +169,9 @@ pub struct Camera {
     /// Per-frame vertex data: pixel coordinates and camera depth.
     screen: Vec<[f64; 3]>,
     normals: Vec<[f64; 3]>,
+    /// Per-frame vertex shading inputs: checker coordinates (in squares, offset positive) and
+    /// the Lambertian factor toward the projector.
+    shading: Vec<[f64; 3]>,
 }
 
 impl Camera {
@@ -219,6 +223,7 @@ impl Camera {
             depth: vec![f32::INFINITY; n],
             screen: Vec::new(),
             normals: Vec::new(),
+            shading: Vec::new(),
             p,
         };
         for v in 0..cam.p.height_px {
@@ -272,16 +277,20 @@ impl Camera {
         let t = pr[2] / (pr[2] - q[2]);
         let tx = pr[0] + (q[0] - pr[0]) * t;
         let ty = pr[1] + (q[1] - pr[1]) * t;
-        let parity =
-            ((tx / self.p.checker_m).floor() as i64 + (ty / self.p.checker_m).floor() as i64) & 1;
+        // Truncation after a large positive offset is floor() for any point within 12 m, without
+        // the libm call floor() costs on a baseline x86-64 target.
+        let inv = 1.0 / self.p.checker_m;
+        let parity = ((tx * inv + 1024.0) as i64 + (ty * inv + 1024.0) as i64) & 1;
         let lit = if parity == 0 {
             1.0
         } else {
             self.p.projector_dark
         };
         let l = [pr[0] - q[0], pr[1] - q[1], pr[2] - q[2]];
-        let ll = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
-        let cos = ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / ll).max(0.0);
+        // n need not be unit length: one square root normalises both vectors.
+        let norms =
+            (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]) * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        let cos = ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / norms.sqrt().max(1e-24)).max(0.0);
         (self.p.white_level * albedo * (self.p.ambient + lit * cos)) as f32
     }
 
@@ -314,6 +323,7 @@ impl Camera {
             // First frame (or a new mesh size): the only allocation of the renderer.
             self.screen.resize(pos.len(), [0.0; 3]);
             self.normals.resize(pos.len(), [0.0; 3]);
+            self.shading.resize(pos.len(), [0.0; 3]);
         }
         let cz = self.p.pos_cell_m[2];
         for (s, q) in self.screen.iter_mut().zip(pos) {
@@ -351,6 +361,23 @@ impl Camera {
                 [0.0, 0.0, 1.0]
             };
         }
+        // Per vertex: where its projector ray meets the table (in checker squares) and its
+        // Lambertian factor. Both are interpolated across each 6 mm triangle (Gouraud shading;
+        // the projective map is affine to well under a pixel at that size), which keeps the
+        // per-pixel work to a few multiply-adds.
+        let pr = self.p.projector_pos_cell_m;
+        let inv = 1.0 / self.p.checker_m;
+        for ((g, q), n) in self.shading.iter_mut().zip(pos).zip(&self.normals) {
+            let t = pr[2] / (pr[2] - q[2]);
+            let tx = pr[0] + (q[0] - pr[0]) * t;
+            let ty = pr[1] + (q[1] - pr[1]) * t;
+            let l = [pr[0] - q[0], pr[1] - q[1], pr[2] - q[2]];
+            let ll = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+            let cos = ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / ll).max(0.0);
+            *g = [tx * inv + 1024.0, ty * inv + 1024.0, cos];
+        }
+        let white = self.p.white_level * self.p.cloth_albedo;
+        let ambient = self.p.ambient;
         let (w, h) = (self.p.width_px as i64, self.p.height_px as i64);
         for t in tris {
             let (ia, ib, ic) = (t[0] as usize, t[1] as usize, t[2] as usize);
@@ -364,15 +391,21 @@ impl Camera {
             let u1 = (sa[0].max(sb[0]).max(sc[0]).ceil() as i64).min(w - 1);
             let v0 = (sa[1].min(sb[1]).min(sc[1]).floor() as i64).max(0);
             let v1 = (sa[1].max(sb[1]).max(sc[1]).ceil() as i64).min(h - 1);
-            let (pa, pb, pc) = (pos[ia], pos[ib], pos[ic]);
-            let (na, nb, nc) = (self.normals[ia], self.normals[ib], self.normals[ic]);
+            let (ga, gb, gc) = (self.shading[ia], self.shading[ib], self.shading[ic]);
+            // Barycentric weights from edge functions (orientation-independent), stepped along
+            // each row.
+            let dwa = (sb[1] - sc[1]) * inv_area;
+            let dwb = (sc[1] - sa[1]) * inv_area;
             for v in v0..=v1 {
                 let py = v as f64 + 0.5;
+                let px = u0 as f64 + 0.5;
+                let mut wa =
+                    ((sb[0] - px) * (sc[1] - py) - (sb[1] - py) * (sc[0] - px)) * inv_area - dwa;
+                let mut wb =
+                    ((sc[0] - px) * (sa[1] - py) - (sc[1] - py) * (sa[0] - px)) * inv_area - dwb;
                 for u in u0..=u1 {
-                    let px = u as f64 + 0.5;
-                    // Barycentric weights from edge functions, orientation-independent.
-                    let wa = ((sb[0] - px) * (sc[1] - py) - (sb[1] - py) * (sc[0] - px)) * inv_area;
-                    let wb = ((sc[0] - px) * (sa[1] - py) - (sc[1] - py) * (sa[0] - px)) * inv_area;
+                    wa += dwa;
+                    wb += dwb;
                     let wc = 1.0 - wa - wb;
                     if wa < 0.0 || wb < 0.0 || wc < 0.0 {
                         continue;
@@ -383,21 +416,15 @@ impl Camera {
                         continue;
                     }
                     self.depth[idx] = depth;
-                    let q = [
-                        wa * pa[0] + wb * pb[0] + wc * pc[0],
-                        wa * pa[1] + wb * pb[1] + wc * pc[1],
-                        wa * pa[2] + wb * pb[2] + wc * pc[2],
-                    ];
-                    let nn = [
-                        wa * na[0] + wb * nb[0] + wc * nc[0],
-                        wa * na[1] + wb * nb[1] + wc * nc[1],
-                        wa * na[2] + wb * nb[2] + wc * nc[2],
-                    ];
-                    let l = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2])
-                        .sqrt()
-                        .max(1e-12);
-                    let nn = [nn[0] / l, nn[1] / l, nn[2] / l];
-                    self.shade[idx] = self.brightness(q, nn, self.p.cloth_albedo);
+                    let tu = wa * ga[0] + wb * gb[0] + wc * gc[0];
+                    let tv = wa * ga[1] + wb * gb[1] + wc * gc[1];
+                    let cos = wa * ga[2] + wb * gb[2] + wc * gc[2];
+                    let lit = if ((tu as i64) + (tv as i64)) & 1 == 0 {
+                        1.0
+                    } else {
+                        self.p.projector_dark
+                    };
+                    self.shade[idx] = (white * (ambient + lit * cos)) as f32;
                 }
             }
         }
@@ -447,12 +474,17 @@ impl Camera {
         let base = splitmix64(self.p.noise_seed ^ splitmix64(frame_index));
         // A triangular distribution of two uniforms has variance 1/6.
         let scale = (self.p.noise_std * 6.0_f64.sqrt()) as f32;
-        for (i, (o, &s)) in out.iter_mut().zip(&self.shade).enumerate() {
+        let k = 1.0 / 65536.0;
+        // One hash gives the two uniforms of two pixels.
+        for (i, (o, s)) in out.chunks_mut(2).zip(self.shade.chunks(2)).enumerate() {
             let r = splitmix64(base.wrapping_add(i as u64));
-            let u1 = (r & 0xFFFF) as f32 * (1.0 / 65536.0);
-            let u2 = ((r >> 16) & 0xFFFF) as f32 * (1.0 / 65536.0);
-            let g = s + scale * (u1 + u2 - 1.0);
-            *o = g.round().clamp(0.0, 255.0) as u8;
+            for (j, (o, &s)) in o.iter_mut().zip(s).enumerate() {
+                let bits = r >> (32 * j);
+                let u1 = (bits & 0xFFFF) as f32 * k;
+                let u2 = ((bits >> 16) & 0xFFFF) as f32 * k;
+                // `as u8` saturates, and truncating g + 0.5 rounds: no libm round().
+                *o = (s + scale * (u1 + u2 - 1.0) + 0.5) as u8;
+            }
         }
     }
 
