@@ -60,3 +60,28 @@ fn collect_is_deterministic_across_thread_counts_and_documented() {
     let c = std::fs::read(runs[0].join("current.u8")).expect("read");
     assert_eq!(t[..side * side], c[side * side..2 * side * side]);
 }
+
+/// On demand (`cargo test -p sim-hal --test collect_dataset -- --ignored --nocapture`): the
+/// issue's 200-pair run, with its wall time printed (never asserted).
+#[test]
+#[ignore = "about a minute of CPU; run on demand for the speed figure"]
+fn collect_200_pairs_speed_report() {
+    let dir = out_dir("collect_200");
+    let cfg = CollectConfig {
+        pairs: 200,
+        seed: 1,
+        threads: 2,
+        ..CollectConfig::default()
+    };
+    let start = std::time::Instant::now();
+    let summary = collect(&cfg, &dir, &mut |_| {}).expect("collect");
+    let wall_s = start.elapsed().as_secs_f64();
+    eprintln!(
+        "200 pairs, 2 threads: {wall_s:.1} s wall, {:.1} s simulated, mean target wrinkle {:.2} mm, worst leftover {:.2} mm, into {}",
+        summary.simulated_s,
+        summary.mean_max_height_m * 1e3,
+        summary.worst_returned_height_m * 1e3,
+        dir.display()
+    );
+    assert_eq!(summary.pairs, 200);
+}
