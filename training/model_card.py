@@ -1,0 +1,64 @@
+"""Writes MODEL/README.md from MODEL/metrics.json: data recipe, training run, per-axis validation MAE.
+
+    python training/model_card.py models/NAME "one-line description"
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+
+def main(model_dir: str, about: str) -> None:
+    m = json.load(open(os.path.join(model_dir, "metrics.json")))
+    d, c = m["dataset"], m["config"]
+    v, z = m["val_mae"], m["val_mae_zero_predictor"]
+    hist = m["history"]
+    rows = []
+    for arm in ("arm_a", "arm_b"):
+        a, b = v[arm], z[arm]
+        rows.append(
+            f"| {arm[-1].upper()} | {a['x_mm']:.2f} ({b['x_mm']:.2f}) | {a['y_mm']:.2f} ({b['y_mm']:.2f}) | "
+            f"{a['rz_deg']:.2f} ({b['rz_deg']:.2f}) |"
+        )
+    epochs = "\n".join(
+        f"| {h['epoch']} | {h.get('train_samples', '')} | {h['train_loss']:.4f} | {h['val_loss']:.4f} | {h['seconds']:.0f} |" for h in hist
+    )
+    flags = " --no-ft" if c.get("no_ft") else ""
+    ft = "yes" if m["uses_force_torque"] else "no (the paper's ablation)"
+    table = "\n".join(rows)
+    text = f"""# {m['model']}
+
+{about}
+
+- Backbone `{c['backbone']}` (width divisor {c['width_div']}, batch norm {not c['no_bn']}), force/torque input
+  {ft}; 128x128 grayscale input.
+- Data: {d['pairs']} pairs, {d['split']}: {d['train_pairs']} training pairs
+  ({d.get('train_samples_per_epoch')} samples per epoch: {d.get('train_sampling', '')}), {d['val_pairs']} validation pairs.
+  Made by `{m['dataset'].get('collect_command', '')}`.
+- Training: `training/train.sh {','.join(d.get('dirs', []))} {model_dir}{flags} --threads {c['threads']} --epochs {c['epochs']} --max-minutes {c['max_minutes']}`
+  ({m['optimizer']}, {m['loss']}); best epoch {m['best_epoch']} of {len(hist)} (the time budget ends training, the last
+  epoch may be partial).
+
+Validation MAE per servoed axis (in brackets: predicting no motion), mm and deg:
+
+| arm | x mm | y mm | rz deg |
+|---|---|---|---|
+{table}
+
+| epoch | samples | train loss | val loss | s |
+|---|---|---|---|---|
+{epochs}
+
+Inputs, outputs, units and normalisation: `spec.json` (the same JSON is in each ONNX file's
+`metadata_props["vservo.spec"]`); see `training/README.md`. `fixture/` holds one validation pair
+with PyTorch's and onnxruntime's outputs for `perception/tests/parity.rs`.
+"""
+    with open(os.path.join(model_dir, "README.md"), "w") as f:
+        f.write(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else "Multimodal DEFINET trained on the simulator.")
