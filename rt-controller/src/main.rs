@@ -15,8 +15,7 @@ use hal::sim_bus::{SimBusClient, SyncMode};
 use rt_controller::config::{BackendName, Config, SimMode};
 use rt_controller::controller::Controller;
 use rt_controller::hal_io::HalCell;
-use rt_controller::ipc::ControllerIpc;
-use rt_controller::ipc_io::IpcMessages;
+use rt_controller::ipc_thread::ThreadedIpc;
 use rt_controller::runner::{self, MonotonicClock, NoHook, RunLimits, Runner};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -66,7 +65,13 @@ fn main() -> anyhow::Result<()> {
     let params = config.params();
     install_signal_handlers();
 
-    let ipc = ControllerIpc::open(args.prefix.as_deref()).context("rt-controller: opening IPC")?;
+    // The endpoint lives on a helper thread: iceoryx2 0.10 allocates per loaned sample, and
+    // the hard loop only touches wait-free mailboxes (rt_controller::ipc_thread).
+    let ipc = ThreadedIpc::start(
+        args.prefix.clone(),
+        Duration::from_nanos((params.period_ns / 2).max(1)),
+    )
+    .context("rt-controller: opening IPC")?;
     let bus = match config.hal.backend {
         BackendName::Sim => {
             let sim = config
@@ -118,16 +123,18 @@ fn main() -> anyhow::Result<()> {
         Controller::new(params),
         MonotonicClock,
         HalCell::new(bus),
-        IpcMessages::new(ipc),
+        ipc,
         NoHook,
     );
     runner.run(&limits, &STOP);
 
     let summary = runner.summary();
     eprint!("rt-controller: {}", summary.to_text());
+    let Runner { cell, messages, .. } = runner;
     eprintln!(
         "rt-controller: {} HAL exchange errors, {} IPC errors",
-        runner.cell.exchange_errors, runner.messages.errors
+        cell.exchange_errors,
+        messages.shutdown()
     );
     if let Some(path) = &args.json {
         std::fs::write(path, summary.to_json()? + "\n")
