@@ -49,11 +49,11 @@ const NO_FT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-s
 /// Image capture to correction at the controller, simulated.
 pub const LATENCY_NS: u64 = 12_000_000;
 const FRAME_PERIOD_NS: u64 = 1_000_000_000 / 60;
-const TOL_MM: f64 = 0.5;
-const TOL_DEG: f64 = 0.5;
-const TOL_HEIGHT_MM: f64 = 1.0;
-const HOLD_S: f64 = 0.5;
-const WINDOW_S: f64 = 7.0;
+pub const TOL_MM: f64 = 0.5;
+pub const TOL_DEG: f64 = 0.5;
+pub const TOL_HEIGHT_MM: f64 = 1.0;
+pub const HOLD_S: f64 = 0.5;
+pub const WINDOW_S: f64 = 7.0;
 /// Longest perturbation move, simulated seconds.
 const PERTURB_S: f64 = 10.0;
 
@@ -123,6 +123,10 @@ struct Episode {
     final_error_mm: [f64; 2],
     final_error_deg: [f64; 2],
     max_height_mm: f64,
+    /// Mean |network output - true r* - r| over the episode's frames (x-y mm, rz deg); `None`
+    /// for the oracle.
+    perception_error_mm: Option<f64>,
+    perception_error_deg: Option<f64>,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
 }
@@ -147,6 +151,9 @@ struct MethodReport {
     max_height_mm: Quantiles,
     time_to_converge_s: Median,
     inference_ms: Option<Quantiles>,
+    /// Median over episodes of the mean network error on the frames it saw (x-y mm, rz deg).
+    perception_error_mm: Option<f64>,
+    perception_error_deg: Option<f64>,
     episodes: Vec<Episode>,
 }
 
@@ -183,6 +190,8 @@ struct Loop {
     record_ssd: bool,
     ssd: Vec<f64>,
     inference_ns: Vec<u64>,
+    /// Sums of |network - truth| per arm and frame: x-y mm, rz deg, count.
+    perception_err: [f64; 3],
     error: Option<String>,
 }
 
@@ -241,6 +250,15 @@ impl CycleHook<Cell> for Loop {
                 let t0 = Instant::now();
                 match m.infer(&Frame::new(640, 480, &self.frame), &p, &f) {
                     Ok(out) if out.is_valid() => {
+                        // How far the network is from the truth on this very frame: what
+                        // separates perception from control when an episode fails.
+                        for a in 0..NUM_ARMS {
+                            let t = pose_delta(&poses[a], &self.target[a]);
+                            let d = out.delta[a];
+                            self.perception_err[0] += (d[0] - t[0]).hypot(d[1] - t[1]) * 1e3;
+                            self.perception_err[1] += (d[5] - t[5]).abs().to_degrees();
+                            self.perception_err[2] += 1.0;
+                        }
                         c.delta = out.delta;
                         c.valid = 1;
                     }
@@ -265,7 +283,7 @@ fn unit(state: &mut u64) -> f64 {
 }
 
 /// The perturbation of each arm in the cell frame: (dx mm, dy mm, drz deg).
-fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
+pub fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
     let mut s = seed ^ 0x005e_ed0f_5e12;
     match scenario {
         Scenario::Random => {
@@ -281,6 +299,26 @@ fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
             [[push, shear, 2.0], [-push, -shear, -2.0]]
         }
     }
+}
+
+/// The goals of a perturbation: `moves` are pad moves on the table (cell frame: dx mm, dy mm,
+/// drz deg), taken into each arm's base frame through its mounting (the bases are yawed, their
+/// z stays vertical, so rz carries over).
+pub fn perturbed_goals(
+    target: &[Pose; NUM_ARMS],
+    moves: &[[f64; 3]; NUM_ARMS],
+) -> [Pose; NUM_ARMS] {
+    let mut goal = *target;
+    for arm in ArmId::ALL {
+        let [dx, dy, drz] = moves[arm.index()];
+        let d: nalgebra::Vector3<f64> = sim_hal::base_in_cell(arm).rotation.inverse()
+            * nalgebra::Vector3::new(dx * 1e-3, dy * 1e-3, 0.0);
+        let g = &mut goal[arm.index()];
+        g.pos_m[0] += d.x;
+        g.pos_m[1] += d.y;
+        g.rot_rad[2] += drz.to_radians();
+    }
+    goal
 }
 
 fn command(kind: CommandKind, law: ServoLaw, goal: [Pose; NUM_ARMS]) -> OperatorCommand {
@@ -339,14 +377,12 @@ fn episode(
         record_ssd: false,
         ssd: Vec::new(),
         inference_ns: Vec::new(),
+        perception_err: [0.0; 3],
         error: None,
     };
     let mut r = Runner::new(
         Controller::new(params),
-        SimClock {
-            now_ns: 1_000_000,
-            ..SimClock::default()
-        },
+        SimClock::at(1_000_000),
         HalCell::new(LockstepCell::new(world)),
         NoMessages,
         hook,
@@ -374,19 +410,8 @@ fn episode(
         m.set_target(&Frame::new(640, 480, &r.hook.target_frame))?;
     }
 
-    // Perturb with PBVS. The scenarios are moves of the pads on the table (cell frame); each
-    // goes into its arm's base frame through the mounting (bases are yawed, z stays vertical).
-    let moves = perturbation(scenario, seed);
-    let mut goal = target;
-    for arm in ArmId::ALL {
-        let [dx, dy, drz] = moves[arm.index()];
-        let d: nalgebra::Vector3<f64> = sim_hal::base_in_cell(arm).rotation.inverse()
-            * nalgebra::Vector3::new(dx * 1e-3, dy * 1e-3, 0.0);
-        let g = &mut goal[arm.index()];
-        g.pos_m[0] += d.x;
-        g.pos_m[1] += d.y;
-        g.rot_rad[2] += drz.to_radians();
-    }
+    // Perturb with PBVS.
+    let goal = perturbed_goals(&target, &perturbation(scenario, seed));
     let reply = r
         .controller
         .handle_command(&command(CommandKind::Servo, ServoLaw::Pbvs, goal));
@@ -467,6 +492,10 @@ fn episode(
         final_error_mm: final_mm,
         final_error_deg: final_deg,
         max_height_mm: world.contact().max_height_m() * 1e3,
+        perception_error_mm: (r.hook.perception_err[2] > 0.0)
+            .then(|| r.hook.perception_err[0] / r.hook.perception_err[2]),
+        perception_error_deg: (r.hook.perception_err[2] > 0.0)
+            .then(|| r.hook.perception_err[1] / r.hook.perception_err[2]),
         ssd: std::mem::take(&mut r.hook.ssd),
     })
 }
@@ -511,7 +540,15 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         .collect();
     let inference_ms = (!inference_ns.is_empty())
         .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
+    let median_of = |f: fn(&Episode) -> Option<f64>| {
+        let mut v: Vec<f64> = episodes.iter().filter_map(f).collect();
+        (!v.is_empty()).then(|| quantile(&mut v, 0.5))
+    };
+    let perception_error_mm = median_of(|e| e.perception_error_mm);
+    let perception_error_deg = median_of(|e| e.perception_error_deg);
     MethodReport {
+        perception_error_mm,
+        perception_error_deg,
         success_rate: k as f64 / n.max(1) as f64,
         success_ci95: wilson(k, n),
         final_error_mm: quantiles(mm),
@@ -616,12 +653,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .insert(method.name(), summarise(episodes, inference_ns));
     }
     println!(
-        "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) |"
+        "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) | network error mm / deg (median) |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     for (name, m) in &report.methods {
         println!(
-            "| {name} | {:.2} | [{:.2}, {:.2}] | {:.3} / {:.3} | {:.3} / {:.3} | {:.2} / {:.2} | {} |",
+            "| {name} | {:.2} | [{:.2}, {:.2}] | {:.3} / {:.3} | {:.3} / {:.3} | {:.2} / {:.2} | {} | {} |",
             m.success_rate,
             m.success_ci95[0],
             m.success_ci95[1],
@@ -633,7 +670,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.max_height_mm.p95,
             m.time_to_converge_s
                 .median
-                .map_or("-".into(), |t| format!("{t:.2}"))
+                .map_or("-".into(), |t| format!("{t:.2}")),
+            match (m.perception_error_mm, m.perception_error_deg) {
+                (Some(mm), Some(deg)) => format!("{mm:.2} / {deg:.2}"),
+                _ => "-".into(),
+            }
         );
     }
     if let Some(path) = &args.json {

@@ -4,8 +4,8 @@
 //! iceoryx2 process group, then plays the operator:
 //! 1. arm the controller (drives enabled, holding the reference pose on the flat cloth);
 //! 2. capture the target: perception caches the features of the current (flat) image;
-//! 3. perturb: a PBVS move of each arm to a seeded random pose inside its task space, which
-//!    drags the pressed cloth into wrinkles or tension, then hold;
+//! 3. perturb: a PBVS move of each arm inside its task space (`--scenario`, the same seeded
+//!    moves as `vservo bench servo`), which drags the pressed cloth into wrinkles or tension;
 //! 4. servo with the CNN law until both arms are within tolerance of the target pose and the
 //!    cloth is flat, held for `--hold` seconds, or until `--timeout`.
 //!
@@ -15,6 +15,7 @@
 //! Fig. 8c/8d), `summary.json`, and `recording.mcap` (every message of the run; Foxglove opens it).
 //! The ground truth comes from the world's `SimTruth`, which the controller never reads.
 
+use crate::cli::bench_servo::{self, Scenario, TOL_DEG, TOL_HEIGHT_MM, TOL_MM};
 use crate::cli::operator::{Operator, To, command, servo};
 use crate::report::{images, plots, recording::Recorder};
 use anyhow::{Context, bail};
@@ -43,14 +44,17 @@ pub struct Args {
     /// Seed of the world and of the perturbation.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// How the cell is perturbed before servoing.
+    #[arg(long, value_enum, default_value_t = Scenario::Random)]
+    pub scenario: Scenario,
     /// Report folder.
     #[arg(long, default_value = "demo-report")]
     pub out: PathBuf,
-    /// Servo time limit, seconds (the paper's Fig. 6 window is 7 s).
-    #[arg(long, default_value_t = 7.0)]
+    /// Servo time limit, seconds (the paper's Fig. 6 window).
+    #[arg(long, default_value_t = bench_servo::WINDOW_S)]
     pub timeout: f64,
     /// Converged means within tolerance for this long, seconds.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = bench_servo::HOLD_S)]
     pub hold: f64,
     /// Model folder (default: the shipped model).
     #[arg(long)]
@@ -59,14 +63,6 @@ pub struct Args {
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
 }
-
-/// Tolerances of a converged episode (issue: 0.5 mm, 0.5 deg, cloth under 1 mm).
-const TOL_MM: f64 = 0.5;
-const TOL_DEG: f64 = 0.5;
-const TOL_HEIGHT_MM: f64 = 1.0;
-/// Half-range of the random perturbation inside the +-5 mm / +-5 deg task space.
-const PERTURB_MM: f64 = 4.0;
-const PERTURB_DEG: f64 = 4.0;
 
 /// A child process, stopped with SIGTERM (then SIGKILL) and reaped however the demo ends.
 struct Managed {
@@ -121,21 +117,6 @@ impl Drop for Managed {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
-    }
-}
-
-/// A tiny deterministic generator for the perturbation (SplitMix64).
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next_unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        // Uniform in [-1, 1).
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
     }
 }
 
@@ -256,7 +237,8 @@ impl Watch {
 struct ArmSummary {
     initial_error: [f64; 3],
     final_error: [f64; 3],
-    perturbation: [f64; 3],
+    /// The perturbation: the pad's move on the table, `[dx mm, dy mm, drz deg]`, cell frame.
+    pad_move_cell: [f64; 3],
 }
 
 #[derive(Debug, Serialize)]
@@ -423,23 +405,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         target_truth.max_height_m * 1e3
     );
 
-    // 3. Perturb with PBVS to a seeded pose inside the task space.
-    let mut rng = SplitMix(args.seed ^ 0x5eed);
-    let mut goals = target_truth.flange_pose_base;
-    let mut perturbation = [[0.0; 3]; 2];
-    for (a, g) in goals.iter_mut().enumerate() {
-        perturbation[a] = [
-            rng.next_unit() * PERTURB_MM,
-            rng.next_unit() * PERTURB_MM,
-            rng.next_unit() * PERTURB_DEG,
-        ];
-        g.pos_m[0] += perturbation[a][0] * 1e-3;
-        g.pos_m[1] += perturbation[a][1] * 1e-3;
-        g.rot_rad[2] += perturbation[a][2].to_radians();
-    }
+    // 3. Perturb with PBVS to a seeded pose inside the task space, as the benchmark does.
+    let perturbation = bench_servo::perturbation(args.scenario, args.seed);
+    let goals = bench_servo::perturbed_goals(&target_truth.flange_pose_base, &perturbation);
     retry_until_accepted(&mut operator, &mut watch, servo(ServoLaw::Pbvs, goals))?;
     println!(
-        "vservo demo: perturbing A by ({:+.2} mm, {:+.2} mm, {:+.2} deg), B by ({:+.2} mm, {:+.2} mm, {:+.2} deg)",
+        "vservo demo: moving pad A by ({:+.2} mm, {:+.2} mm, {:+.2} deg), B by ({:+.2} mm, {:+.2} mm, {:+.2} deg)",
         perturbation[0][0],
         perturbation[0][1],
         perturbation[0][2],
@@ -618,7 +589,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         arms: core::array::from_fn(|a| ArmSummary {
             initial_error: initial_errors[a],
             final_error: final_errors[a],
-            perturbation: perturbation[a],
+            pad_move_cell: perturbation[a],
         }),
         max_height_mm_initial: initial_truth.max_height_m * 1e3,
         max_height_mm_final: final_truth.max_height_m * 1e3,
