@@ -252,9 +252,8 @@ impl CycleHook<Cell> for Loop {
                     Ok(out) if out.is_valid() => {
                         // How far the network is from the truth on this very frame: what
                         // separates perception from control when an episode fails.
-                        for a in 0..NUM_ARMS {
-                            let t = pose_delta(&poses[a], &self.target[a]);
-                            let d = out.delta[a];
+                        for ((p, g), d) in poses.iter().zip(&self.target).zip(&out.delta) {
+                            let t = pose_delta(p, g);
                             self.perception_err[0] += (d[0] - t[0]).hypot(d[1] - t[1]) * 1e3;
                             self.perception_err[1] += (d[5] - t[5]).abs().to_degrees();
                             self.perception_err[2] += 1.0;
