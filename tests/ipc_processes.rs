@@ -1,21 +1,20 @@
-//! rt-controller and perception as real processes over real iceoryx2 shared memory.
+//! rt-controller and perception as real processes over real iceoryx2 shared memory, with
+//! sim-world as the cell and its camera.
 
 mod common;
 
 use common::{Proc, unique_prefix, wait_until};
-use ipc_types::node::{self, FrameService, PubSub, Subscriber};
-use ipc_types::services::{CAMERA_FRAME, CONTROLLER_STATUS, ROBOT_STATE};
-use ipc_types::{ControllerStatus, FrameHeader, RobotState};
+use ipc_types::node::{self, PubSub, Subscriber};
+use ipc_types::services::{CONTROLLER_STATUS, ROBOT_STATE};
+use ipc_types::{ControllerStatus, RobotState};
 use std::time::Duration;
 
 const LIVENESS: Duration = Duration::from_secs(30);
 
-/// The test's own view of the process group: it plays the camera and watches the status.
+/// The test's own view of the process group: it watches the controller's status.
 struct Observer {
-    frames: iceoryx2::port::publisher::Publisher<node::Svc, [u8], FrameHeader>,
     status: Subscriber<ControllerStatus>,
-    frame_seq: u64,
-    _services: (FrameService, PubSub<ControllerStatus>),
+    _service: PubSub<ControllerStatus>,
     _node: iceoryx2::prelude::Node<node::Svc>,
 }
 
@@ -23,44 +22,25 @@ impl Observer {
     fn open(prefix: &str) -> Self {
         let config = node::config(Some(prefix)).unwrap();
         let n = node::create_node("test-observer", &config).unwrap();
-        let frame_service = node::open_frames(&n, &CAMERA_FRAME).unwrap();
-        let status_service = node::open_pubsub::<ControllerStatus>(&n, &CONTROLLER_STATUS).unwrap();
-        let frames = frame_service
-            .publisher_builder()
-            .initial_max_slice_len(64 * 48)
-            .create()
-            .unwrap();
-        let status = node::subscriber(&status_service, &CONTROLLER_STATUS, 1).unwrap();
+        let service = node::open_pubsub::<ControllerStatus>(&n, &CONTROLLER_STATUS).unwrap();
         Self {
-            frames,
-            status,
-            frame_seq: 0,
-            _services: (frame_service, status_service),
+            status: node::subscriber(&service, &CONTROLLER_STATUS, 1).unwrap(),
+            _service: service,
             _node: n,
         }
-    }
-
-    fn send_frame(&mut self) {
-        self.frame_seq += 1;
-        let mut sample = self.frames.loan_slice_uninit(64 * 48).unwrap();
-        *sample.user_header_mut() = FrameHeader::mono8(64, 48, self.frame_seq, 0);
-        let seq = self.frame_seq;
-        let sample = sample.write_from_fn(|i| (i as u64 + seq) as u8);
-        sample.send().unwrap();
     }
 
     fn status(&self) -> Option<ControllerStatus> {
         node::newest(&self.status, 8).unwrap()
     }
 
-    /// Feeds frames until `cond` holds on the controller's status.
-    fn feed_until(
+    /// Waits until `cond` holds on the controller's status.
+    fn wait_for(
         &mut self,
         mut cond: impl FnMut(&ControllerStatus) -> bool,
     ) -> Option<ControllerStatus> {
         let mut last = None;
         let held = wait_until(LIVENESS, || {
-            self.send_frame();
             if let Some(s) = self.status() {
                 last = Some(s);
             }
@@ -70,8 +50,17 @@ impl Observer {
     }
 }
 
+const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml");
+
+fn world(prefix: &str) -> Proc {
+    Proc::spawn("sim-world", &["--prefix", prefix])
+}
+
 fn controller(prefix: &str) -> Proc {
-    Proc::spawn("rt-controller", &["--prefix", prefix, "--duration", "120"])
+    Proc::spawn(
+        "rt-controller",
+        &["--config", CONFIG, "--prefix", prefix, "--duration", "120"],
+    )
 }
 
 fn perception(prefix: &str) -> Proc {
@@ -85,14 +74,15 @@ fn perception(prefix: &str) -> Proc {
 fn messages_flow_both_ways_between_the_processes() {
     let prefix = unique_prefix("flow");
     let mut obs = Observer::open(&prefix);
+    let _world = world(&prefix);
     let _ctl = controller(&prefix);
     let _per = perception(&prefix);
-    // Perception publishes a correction only for a frame it could match to a robot state, so a
-    // controller counting corrections proves both directions: state out, corrections back.
-    let status = obs.feed_until(|s| s.corrections_received >= 20);
+    // Perception publishes a correction only for a camera frame it could match to a robot state
+    // at the frame's capture time, so a controller counting corrections proves both directions:
+    // state out, corrections back.
+    let status = obs.wait_for(|s| s.corrections_received >= 20);
     let status = status.expect("controller never counted 20 corrections from perception");
     assert!(status.cycles > 0);
-    assert!(status.correction_age_ns < Duration::from_secs(1).as_nanos() as u64);
 }
 
 #[test]
@@ -129,10 +119,11 @@ fn a_peer_of_another_schema_version_is_refused_naming_both_versions() {
 fn a_killed_peer_is_noticed_cleaned_up_and_replaced() {
     let prefix = unique_prefix("restart");
     let mut obs = Observer::open(&prefix);
+    let _world = world(&prefix);
     let _ctl = controller(&prefix);
     let mut per = perception(&prefix);
     let mut received = obs
-        .feed_until(|s| s.corrections_received >= 5)
+        .wait_for(|s| s.corrections_received >= 5)
         .expect("no corrections before the first kill")
         .corrections_received;
 
@@ -140,13 +131,20 @@ fn a_killed_peer_is_noticed_cleaned_up_and_replaced() {
     // process must clean up its dead predecessor's ports or fail to start.
     for round in 0..3 {
         per.kill();
-        let stale = obs.feed_until(|s| s.correction_age_ns > 200_000_000);
-        let stale = stale
-            .unwrap_or_else(|| panic!("round {round}: controller never saw perception go stale"));
-        received = received.max(stale.corrections_received);
+        // Nothing arrives any more: the count stands still. (With a model and a target, the
+        // controller itself goes to a stale hold: tests/fault_drills.rs.)
+        std::thread::sleep(Duration::from_millis(300));
+        let a = obs.wait_for(|_| true).expect("status").corrections_received;
+        std::thread::sleep(Duration::from_millis(300));
+        let b = obs.wait_for(|_| true).expect("status").corrections_received;
+        assert_eq!(
+            a, b,
+            "round {round}: corrections still arriving from a killed perception"
+        );
+        received = received.max(b);
         per = perception(&prefix);
         let before = received;
-        let resumed = obs.feed_until(|s| s.corrections_received >= before + 5);
+        let resumed = obs.wait_for(|s| s.corrections_received >= before + 5);
         received = resumed
             .unwrap_or_else(|| {
                 panic!("round {round}: traffic did not resume after restarting perception")
@@ -159,6 +157,6 @@ fn a_killed_peer_is_noticed_cleaned_up_and_replaced() {
     drop(_ctl);
     let _ctl2 = controller(&prefix);
     // A fresh controller counts cycles from zero: that tells its status from the old one's.
-    obs.feed_until(|s| s.cycles < cycles_at_kill && s.corrections_received >= 5)
+    obs.wait_for(|s| s.cycles < cycles_at_kill && s.corrections_received >= 5)
         .expect("a restarted controller got no corrections from the running perception");
 }
