@@ -284,6 +284,12 @@ impl ArmView<'_> {
         self.slot.bias
     }
 
+    /// Sets the bias subtracted from every reading to a calibrated one (the sensor's unloaded
+    /// reading, raw sensor frame), for cells where the tool is loaded from the start.
+    pub fn set_bias(&mut self, bias: Wrench) {
+        self.slot.bias = bias;
+    }
+
     /// Combined power state of the arm's drives: `Fault` if any joint faults, `Enabled` only if
     /// every joint is enabled, `QuickStop` if any joint is quick-stopping, else `Disabled`.
     pub fn group_state(&self) -> DriveState {

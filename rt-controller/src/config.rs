@@ -182,6 +182,19 @@ pub struct ArmConfig {
     /// pose of this arm, `hal::kinematics::reference::POSES` (what the simulator is built on).
     #[serde(default)]
     pub reference_pose: Option<PoseMmDeg>,
+    /// The F/T sensor's unloaded reading, `[fx, fy, fz]` N and `[tx, ty, tz]` N m, sensor
+    /// frame: calibrated with the tool off the table and subtracted from every reading (the
+    /// pads press from the first cycle on, so the controller cannot tare at start-up).
+    #[serde(default)]
+    pub ft_bias: FtBias,
+}
+
+/// A calibrated F/T bias.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FtBias {
+    pub force_n: [f64; 3],
+    pub torque_nm: [f64; 3],
 }
 
 fn identity_pose() -> PoseMmDeg {
@@ -991,6 +1004,12 @@ impl Config {
             }
         }
         self.validate_pose(c, &format!("{p}.base_in_cell"), &arm.base_in_cell)?;
+        for (k, v) in arm.ft_bias.force_n.iter().enumerate() {
+            c.finite(&format!("{p}.ft_bias.force_n[{k}]"), *v)?;
+        }
+        for (k, v) in arm.ft_bias.torque_nm.iter().enumerate() {
+            c.finite(&format!("{p}.ft_bias.torque_nm[{k}]"), *v)?;
+        }
         if let Some(r) = &arm.reference_pose {
             self.validate_pose(c, &format!("{p}.reference_pose"), r)?;
         }
@@ -1084,6 +1103,10 @@ impl Config {
                 pose_in_cell: pose_from_mm_deg(&self.camera.pose_in_cell),
             },
             base_in_cell: [0, 1].map(|a| pose_from_mm_deg(&self.arms[a].base_in_cell)),
+            ft_bias: [0, 1].map(|a| ipc_types::Wrench {
+                force_n: self.arms[a].ft_bias.force_n,
+                torque_nm: self.arms[a].ft_bias.torque_nm,
+            }),
         }
     }
 }
@@ -1150,6 +1173,8 @@ pub struct Params {
     pub dls_sigma_threshold: f64,
     pub camera: CameraParams,
     pub base_in_cell: [ipc_types::Pose; NUM_ARMS],
+    /// Calibrated F/T bias per arm, sensor frame.
+    pub ft_bias: [ipc_types::Wrench; NUM_ARMS],
 }
 
 #[cfg(test)]
@@ -1201,10 +1226,19 @@ mod tests {
 
     #[test]
     fn missing_field_is_named() {
-        let text = sim_text().replace("force_n = ", "# force_n = ");
+        let text = sim_text().replace("\nforce_n = ", "\n# force_n = ");
         let e = err_of(&text);
         assert!(e.starts_with("test.toml: key `limits"), "{e}");
         assert!(e.contains("missing field `force_n`"), "{e}");
+    }
+
+    #[test]
+    fn a_non_finite_ft_bias_is_named() {
+        let text =
+            sim_text().replacen("force_n = [0.8, -0.5, 2.3]", "force_n = [0.8, nan, 2.3]", 1);
+        let e = err_of(&text);
+        assert!(e.contains("arms[0].ft_bias.force_n[1]"), "{e}");
+        assert!(e.contains("a finite number"), "{e}");
     }
 
     #[test]

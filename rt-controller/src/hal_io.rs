@@ -28,6 +28,13 @@ impl<B: CellBus> HalCell<B> {
         }
     }
 
+    /// Subtracts these calibrated biases from the F/T readings from now on.
+    pub fn set_ft_bias(&mut self, bias: &[ipc_types::Wrench; NUM_ARMS]) {
+        for (mut v, b) in self.cell.arms().into_iter().zip(bias) {
+            v.set_bias(*b);
+        }
+    }
+
     /// Records the current F/T readings of both arms as their zero (start-up, arms unloaded).
     ///
     /// # Errors

@@ -119,13 +119,9 @@ fn main() -> anyhow::Result<()> {
         status_every: (config.rate_hz / 50).max(1) as u64,
         ..RunLimits::default()
     };
-    let mut runner = Runner::new(
-        Controller::new(params),
-        MonotonicClock,
-        HalCell::new(bus),
-        ipc,
-        NoHook,
-    );
+    let mut cell = HalCell::new(bus);
+    cell.set_ft_bias(&params.ft_bias);
+    let mut runner = Runner::new(Controller::new(params), MonotonicClock, cell, ipc, NoHook);
     runner.run(&limits, &STOP);
 
     let summary = runner.summary();

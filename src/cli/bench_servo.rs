@@ -379,10 +379,12 @@ fn episode(
         perception_err: [0.0; 3],
         error: None,
     };
+    let mut cell = HalCell::new(LockstepCell::new(world));
+    cell.set_ft_bias(&params.ft_bias);
     let mut r = Runner::new(
         Controller::new(params),
         SimClock::at(1_000_000),
-        HalCell::new(LockstepCell::new(world)),
+        cell,
         NoMessages,
         hook,
     );
