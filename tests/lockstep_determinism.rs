@@ -9,7 +9,16 @@ use std::process::Command;
 
 fn episode_json(seed: u64, out: &std::path::Path) -> serde_json::Value {
     let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .args(["bench", "servo", "--episodes", "1", "--methods", "oracle", "--scenario", "diagonal-wrinkle"])
+        .args([
+            "bench",
+            "servo",
+            "--episodes",
+            "1",
+            "--methods",
+            "oracle",
+            "--scenario",
+            "diagonal-wrinkle",
+        ])
         .args(["--seed", &seed.to_string(), "--json"])
         .arg(out)
         .status()
