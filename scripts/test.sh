@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole vservo test suite: format, lints, build, tests, benchmark build.
-# Installs what it needs (Debian packages) when run as root; otherwise says in one line what is missing.
+# Says in one line what is missing when the toolchain is not there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -11,18 +11,10 @@ if ! need_cmd cargo; then
     exit 1
 fi
 
-# System packages: iproute2 (network namespaces for the EtherCAT emulator tests).
-missing_pkgs=()
-need_cmd ip || missing_pkgs+=(iproute2)
-if ((${#missing_pkgs[@]})); then
-    if [ "$(id -u)" = 0 ] && need_cmd apt-get; then
-        echo "installing ${missing_pkgs[*]}"
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing_pkgs[@]}" >/dev/null
-    else
-        echo "missing: Debian packages ${missing_pkgs[*]} (run as root, or: sudo apt-get install ${missing_pkgs[*]})" >&2
-        exit 1
-    fi
-fi
+# Nothing beyond the Rust toolchain is needed today: iceoryx2 needs no system library, tract is
+# pure Rust, the perception tests use recorded onnxruntime/PyTorch fixtures, and the multi-process
+# tests start this workspace's own binaries. (SOEM's cmake/libclang-dev are needed only with
+# hal's `ethercat` feature, which the suite does not build.)
 
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 set -x
