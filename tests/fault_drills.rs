@@ -268,6 +268,29 @@ fn watch_commands(seat: &mut Seat, d: Duration, tail: Duration) -> (f64, f64) {
     (worst, tail_max)
 }
 
+/// After `what` took the corrections away: stale after 100 ms, then a smooth halt, never over a
+/// limit, at rest by the end of 1.5 s, holding for the stale reason.
+fn assert_stale_halt(seat: &mut Seat, what: &str) {
+    let (worst, tail) = watch_commands(
+        seat,
+        Duration::from_millis(1500),
+        Duration::from_millis(300),
+    );
+    assert!(
+        worst <= 1.0 + 1e-9,
+        "a joint velocity command reached {worst} of its limit"
+    );
+    assert!(
+        tail < 1e-6,
+        "still commanding {tail} rad/s 1.2 s after {what}"
+    );
+    assert!(
+        stale_hold(seat),
+        "not holding after {what}: {:?}",
+        seat.status
+    );
+}
+
 fn stale_hold(seat: &Seat) -> bool {
     seat.mode() == Some(ControllerMode::Holding)
         && seat
@@ -282,25 +305,7 @@ fn perception_killed_mid_servo_halts_the_arms_smoothly_and_a_restart_resumes() {
     let cache = std::env::temp_dir().join(format!("{prefix}.target"));
     let (mut seat, _w, _c, per) = servoing_cell(&prefix, &cache);
     per.kill();
-    // Stale after 100 ms, then a smooth halt: never over a limit, at rest by the end.
-    let (worst, tail) = watch_commands(
-        &mut seat,
-        Duration::from_millis(1500),
-        Duration::from_millis(300),
-    );
-    assert!(
-        worst <= 1.0 + 1e-9,
-        "a joint velocity command reached {worst} of its limit"
-    );
-    assert!(
-        tail < 1e-6,
-        "still commanding {tail} rad/s 1.2 s after perception died"
-    );
-    assert!(
-        stale_hold(&seat),
-        "not holding on stale corrections: {:?}",
-        seat.status
-    );
+    assert_stale_halt(&mut seat, "perception died");
 
     let _per2 = perception(&prefix, &cache);
     assert!(
@@ -324,24 +329,7 @@ fn a_frozen_camera_makes_the_corrections_stale_and_the_arms_hold() {
     unsafe {
         libc::kill(w.child.id() as libc::pid_t, libc::SIGUSR1);
     }
-    let (worst, tail) = watch_commands(
-        &mut seat,
-        Duration::from_millis(1500),
-        Duration::from_millis(300),
-    );
-    assert!(
-        worst <= 1.0 + 1e-9,
-        "a joint velocity command reached {worst} of its limit"
-    );
-    assert!(
-        tail < 1e-6,
-        "still commanding {tail} rad/s with a frozen camera"
-    );
-    assert!(
-        stale_hold(&seat),
-        "not holding on a frozen camera: {:?}",
-        seat.status
-    );
+    assert_stale_halt(&mut seat, "the camera froze");
     // Thawed, the corrections are fresh again and servoing resumes.
     // SAFETY: as above.
     unsafe {
