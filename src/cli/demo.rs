@@ -281,6 +281,14 @@ fn wait_for(
     bail!("timed out after {timeout:?} waiting for {what}")
 }
 
+/// Lets the cell settle for `d` while recording and watching the processes.
+fn settle(watch: &mut Watch, procs: &mut [&mut Managed], d: Duration) -> anyhow::Result<()> {
+    let until = Instant::now() + d;
+    wait_for(watch, procs, d + Duration::from_secs(1), "settling", |_| {
+        Instant::now() >= until
+    })
+}
+
 /// Runs the demo.
 ///
 /// # Errors
@@ -382,14 +390,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "the drives to enable",
         |w| w.mode() == Some(ControllerMode::Enabled),
     )?;
-    let settle_until = Instant::now() + Duration::from_millis(1000);
-    wait_for(
-        &mut watch,
-        procs!(),
-        Duration::from_secs(2),
-        "settling",
-        |_| Instant::now() >= settle_until,
-    )?;
+    settle(&mut watch, procs!(), Duration::from_millis(1000))?;
 
     // 2. Target: the flat cloth at the reference pose.
     operator.must(To::Perception, command(CommandKind::CaptureTarget))?;
@@ -436,14 +437,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("vservo demo: perturbation not completed ({e}); servoing from where the arms are");
     }
     operator.must(To::Controller, command(CommandKind::Stop))?;
-    let settle_until = Instant::now() + Duration::from_millis(300);
-    wait_for(
-        &mut watch,
-        procs!(),
-        Duration::from_secs(2),
-        "settling",
-        |_| Instant::now() >= settle_until,
-    )?;
+    settle(&mut watch, procs!(), Duration::from_millis(300))?;
     let initial_truth = watch.last_truth.context("no truth")?;
     let initial_frame = watch.frame.clone();
     let initial_errors: [[f64; 3]; 2] = core::array::from_fn(|a| {
