@@ -292,6 +292,40 @@ def per_axis_mae(err: np.ndarray) -> dict:
     return out
 
 
+def pair_batches(d: ds.Dataset, perm: np.ndarray, batch: int):
+    """Batches of pairs, each pair's two images encoded separately."""
+    for s in range(0, len(perm), batch):
+        b = perm[s : s + batch]
+        imgs = np.concatenate([d.current[b], d.target[b]])
+        k = np.arange(len(b))
+        yield imgs, k, k + len(b), d.poses[b], d.wrenches[b], d.delta[b]
+
+
+def episode_batches(d: ds.Dataset, episodes: np.ndarray, per_batch: int, identity: bool = False):
+    """Batches of whole press-down episodes: their captures' images once, and every ordered pair
+    (current i, target k != i) within each episode as indices into them (ds.all_ordered_pairs's
+    pairs, in the same labelling). With `identity`, also (i, i) with the label zero: a current
+    image equal to the target means no motion, the fixed point the servo loop must settle on."""
+    for s in range(0, len(episodes), per_batch):
+        imgs, cur, tgt, poses, wr, de = [], [], [], [], [], []
+        for e in episodes[s : s + per_batch]:
+            st = d.states[int(e)]
+            base = len(imgs)
+            imgs.extend(ii for ii, _, _ in st)
+            for i, (_, pi, fi) in enumerate(st):
+                for k, (_, pk, _) in enumerate(st):
+                    if i == k and not identity:
+                        continue
+                    dl = pk - pi
+                    dl[:, 3:] = ds.wrap_angle(dl[:, 3:])
+                    cur.append(base + i)
+                    tgt.append(base + k)
+                    poses.append(pi)
+                    wr.append(fi)
+                    de.append(dl)
+        yield np.array(imgs), np.array(cur), np.array(tgt), np.array(poses), np.array(wr), np.array(de)
+
+
 def train(args) -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -318,20 +352,34 @@ def train(args) -> None:
     best = (float("inf"), None)
     rng = np.random.default_rng(args.seed)
     deadline = t0 + args.max_minutes * 60.0 if args.max_minutes > 0 else float("inf")
+    # Episode batches: the captures of a few press-down episodes are encoded once and every ordered
+    # pair among them is formed on the pooled features (GAP is linear, so this is the same network):
+    # 5 encodings per episode instead of 40 for its 20 pairs.
+    by_episode = args.episode_batch > 0 and d.states is not None and args.all_pairs
+    train_eps = np.unique(d.episode[tr])
+    n_batches = (len(train_eps) + args.episode_batch - 1) // args.episode_batch if by_episode else (len(tr_idx) + args.batch - 1) // args.batch
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, args.epochs * n_batches), eta_min=args.lr * args.lr_final) if args.lr_final < 1.0 else None
+    ft_sigma = np.array(args.ft_noise, dtype=np.float64)
     for epoch in range(args.epochs):
         net.train()
-        perm = rng.permutation(tr_idx)
         tl, n = 0.0, 0
         te = time.time()
-        for s in range(0, len(perm), args.batch):
-            b = perm[s : s + args.batch]
-            cur, tgt, poses, forces = batch_tensors(dt, b, spec, use_ft)
-            loss = eq3_loss(net(cur, tgt, poses, forces), norm_delta(dt.delta[b], spec), weights)
+        batches = episode_batches(d, rng.permutation(train_eps), args.episode_batch, args.identity_pairs) if by_episode else pair_batches(dt, rng.permutation(tr_idx), args.batch)
+        for imgs, cur_i, tgt_i, poses_np, wr_np, delta_np in batches:
+            if use_ft and ft_sigma.any():
+                # The sensor's white noise, and a residual bias per sample (calibration error).
+                wr_np = wr_np + rng.normal(0.0, 1.0, wr_np.shape) * ft_sigma + rng.normal(0.0, 1.0, (wr_np.shape[0], 2, 1)) * ft_sigma
+            feats = net.encoder(norm_images(d.images[imgs], spec, d.roi_mask))
+            forces = norm_forces(wr_np, spec) if use_ft else None
+            y = net.head(feats[cur_i], feats[tgt_i], norm_poses(poses_np, spec), forces)
+            loss = eq3_loss(y, norm_delta(delta_np, spec), weights)
             opt.zero_grad()
             loss.backward()
             opt.step()
-            tl += float(loss.detach()) * len(b)
-            n += len(b)
+            if sched is not None:
+                sched.step()
+            tl += float(loss.detach()) * len(cur_i)
+            n += len(cur_i)
             if time.time() > deadline:
                 print(f"time budget of {args.max_minutes} min reached inside epoch {epoch + 1} after {n} samples", flush=True)
                 break
@@ -373,7 +421,9 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft, n_train_samples)
             "image_shape": list(d.image_shape),
             "train_pairs": int(len(tr)),
             "train_samples_per_epoch": n_train_samples,
-            "train_sampling": "all ordered pairs of captures within each training episode (20 per press for 5 captures)" if args.all_pairs else "Algorithm 1 pairs",
+            "train_sampling": ("all ordered pairs of captures within each training episode (20 per press for 5 captures)" if args.all_pairs else "Algorithm 1 pairs")
+            + (f", {args.episode_batch} episodes per batch, each capture encoded once" if args.episode_batch > 0 and args.all_pairs else "")
+            + (", plus each capture paired with itself (label zero)" if args.identity_pairs and args.episode_batch > 0 and args.all_pairs else ""),
             "val_pairs": int(len(va)),
             "split": f"by press-down episode, {args.val_frac:.0%} held out, seed {args.seed}",
             "recipe": d.recipe,
@@ -381,7 +431,8 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft, n_train_samples)
         },
         "config": config(args),
         "loss": "paper eq. 3 on normalised outputs, weights alpha, beta, gamma, epsilon = " + str(list(args.loss_weights)),
-        "optimizer": f"Adadelta(lr={args.lr})",
+        "optimizer": f"Adadelta(lr={args.lr})" + (f", cosine-annealed to {args.lr * args.lr_final:g} over {args.epochs} epochs" if args.lr_final < 1.0 else ""),
+        "augmentation": {"ft_noise_sigma": list(args.ft_noise)} if any(args.ft_noise) else {},
         "best_epoch": best[1],
         "val_mae": best_row["val_mae"],
         "val_mae_zero_predictor": per_axis_mae(zero_err),
@@ -520,6 +571,10 @@ def main() -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--collect-cmd", default="", help="the `vservo collect` command(s) that made the data, for metrics.json")
+    t.add_argument("--episode-batch", type=int, default=8, help="press-down episodes per batch, each capture encoded once for all its pairs (0: batches of --batch pairs)")
+    t.add_argument("--identity-pairs", action="store_true", help="with --episode-batch: also train on (capture, itself) with the label zero")
+    t.add_argument("--lr-final", type=float, default=1.0, help="cosine-anneal the learning rate to lr * this over the run (1: constant, as in the paper)")
+    t.add_argument("--ft-noise", type=float, nargs=6, default=[0.0] * 6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"), help="augment wrenches with white noise and a per-sample residual bias of this sigma (N, N m)")
     t.add_argument("--max-minutes", type=float, default=0.0, help="stop after the epoch that crosses this budget (0: none)")
     t.set_defaults(func=train)
     e = sub.add_parser("export")
