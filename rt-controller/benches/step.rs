@@ -1,6 +1,9 @@
 //! One control step for both arms: feedback checks, FK and Jacobian (hal::kinematics), pose
 //! history, latency-compensated correction, CNN law, target shaping, DLS (6x6 SVD), the
-//! condition-number test, the joint-space safety stages and the state/status messages.
+//! condition-number test, the joint-space safety stages and the state/status messages; with
+//! still feedback, then with both arms moving. Then one arm's FK, Jacobian and DLS three ways: warm-started Jacobi SVD (as in the loop),
+//! Jacobi from a cold start (the bound when the last cycle says nothing), and the nalgebra
+//! SVD with a Cholesky solve (the fallback and the reference).
 //!
 //! `cargo bench -p rt-controller --bench step`. The goal is under 5 us here.
 
@@ -12,7 +15,7 @@ use ipc_types::{CommandKind, DriveState, NUM_ARMS, OperatorCommand, PoseCorrecti
 use nalgebra::Vector6;
 use rt_controller::config::Config;
 use rt_controller::controller::{ArmInputs, Controller, CycleInputs};
-use rt_controller::kinematics::{DlsParams, dls_solve};
+use rt_controller::kinematics::{DlsParams, SvdWarmStart, dls_solve, dls_solve_reference};
 
 fn setup() -> (Controller, CycleInputs, u64) {
     let config = Config::load(std::path::Path::new(concat!(
@@ -85,6 +88,44 @@ fn bench(cr: &mut Criterion) {
             black_box(c.step(black_box(&inputs), t));
         })
     });
+    // The feedback above never moves, so every decomposition starts from an exact warm start.
+    // Here both arms sweep through joint space at up to 0.5 rad/s per joint (5e-4 rad a
+    // cycle), so the warm start is one cycle old, as on a moving arm.
+    let q0 = inputs.arms.map(|a| a.joints.q_rad);
+    let path: Vec<[[f64; 6]; NUM_ARMS]> = (0..1000)
+        .map(|k| {
+            let phase = 2.0 * std::f64::consts::PI * k as f64 / 1000.0;
+            q0.map(|q| {
+                let mut q = q;
+                for (j, v) in q.iter_mut().enumerate() {
+                    *v += 0.08 * (phase + j as f64).sin();
+                }
+                q
+            })
+        })
+        .collect();
+    let mut k = 0;
+    cr.bench_function("step_both_arms_moving", |b| {
+        b.iter(|| {
+            t += period;
+            seq += 1;
+            k = (k + 1) % path.len();
+            for (arm, q) in inputs.arms.iter_mut().zip(path[k].iter()) {
+                arm.joints.q_rad = *q;
+            }
+            inputs.correction = if seq % 16 == 0 {
+                Some(correction(seq, t - 30 * period))
+            } else {
+                None
+            };
+            black_box(c.step(black_box(&inputs), t));
+        })
+    });
+    inputs
+        .arms
+        .iter_mut()
+        .zip(q0.iter())
+        .for_each(|(a, q)| a.joints.q_rad = *q);
     let model = ArmModel::vs068();
     let q = inputs.arms[0].joints.q_rad;
     let dls = DlsParams {
@@ -92,12 +133,27 @@ fn bench(cr: &mut Criterion) {
         damping_max: 0.05,
         sigma_threshold: 0.04,
     };
+    let twist = Vector6::new(0.001, 0.002, 0.0, 0.0, 0.0, 0.01);
+    let mut warm = SvdWarmStart::new();
     cr.bench_function("fk_jacobian_dls_one_arm", |b| {
         b.iter(|| {
             let pose = model.pose(black_box(&q));
             let j = model.jacobian(black_box(&q));
-            let twist = Vector6::new(0.001, 0.002, 0.0, 0.0, 0.0, 0.01);
-            black_box((pose, dls_solve(&j, &twist, &dls)))
+            black_box((pose, dls_solve(&j, &twist, &dls, &mut warm)))
+        })
+    });
+    cr.bench_function("fk_jacobian_dls_one_arm_cold", |b| {
+        b.iter(|| {
+            let pose = model.pose(black_box(&q));
+            let j = model.jacobian(black_box(&q));
+            black_box((pose, dls_solve(&j, &twist, &dls, &mut SvdWarmStart::new())))
+        })
+    });
+    cr.bench_function("fk_jacobian_dls_one_arm_reference", |b| {
+        b.iter(|| {
+            let pose = model.pose(black_box(&q));
+            let j = model.jacobian(black_box(&q));
+            black_box((pose, dls_solve_reference(&j, &twist, &dls)))
         })
     });
     assert_eq!(

@@ -32,7 +32,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
 use crate::config::Params;
 use crate::history::{HISTORY_CAPACITY, PoseHistory};
 use crate::kinematics::{
-    DlsParams, PoseVec, condition_number, condition_scale, dls_solve, pose_error,
+    DlsParams, PoseVec, SvdWarmStart, condition_number, condition_scale, dls_solve, pose_error,
 };
 use crate::laws::{ArmView, Laws, TargetShape, project_from_base};
 use crate::safety::{
@@ -142,6 +142,8 @@ pub struct Controller {
     reference: [PoseVec; NUM_ARMS],
     target: [PoseVec; NUM_ARMS],
     limiter: [RateLimiter; NUM_ARMS],
+    /// Last cycle's right singular vectors of each arm's Jacobian (start of the next SVD).
+    svd_warm: [SvdWarmStart; NUM_ARMS],
     fault_bits: u32,
     fault_log: FaultLog,
     fault_since_ns: u64,
@@ -201,6 +203,7 @@ impl Controller {
             reference,
             target: reference,
             limiter: [RateLimiter::new(); NUM_ARMS],
+            svd_warm: [SvdWarmStart::new(); NUM_ARMS],
             fault_bits: 0,
             fault_log: FaultLog::new(),
             fault_since_ns: 0,
@@ -747,7 +750,7 @@ impl Controller {
             };
             twist[k] = g * e[k];
         }
-        let Some(sol) = dls_solve(jac, &twist, &self.dls) else {
+        let Some(sol) = dls_solve(jac, &twist, &self.dls, &mut self.svd_warm[a]) else {
             *bits |= safety::SINGULARITY_HALT;
             return [0.0; NUM_JOINTS];
         };
@@ -784,7 +787,12 @@ impl Controller {
         for j in 0..NUM_JOINTS {
             q2[j] += qd[j] / norm * 1e-3;
         }
-        match condition_number(&self.models[a].jacobian(&q2), self.p.char_length_m) {
+        // Started from this cycle's decomposition, one step away; the arm's own start stays.
+        match condition_number(
+            &self.models[a].jacobian(&q2),
+            self.p.char_length_m,
+            &self.svd_warm[a],
+        ) {
             Some(c2) => c2 >= condition,
             None => true,
         }

@@ -483,17 +483,19 @@ fn safety_consecutive_overruns_stop_the_arms() {
 
 #[test]
 fn singularity_scaling_decelerates_toward_and_frees_away() {
-    use crate::kinematics::{condition_number, condition_scale};
+    use crate::kinematics::{SvdWarmStart, condition_number, condition_scale};
     let p = default_params();
     let model = hal::kinematics::ArmModel::vs068();
     // Wrist pitch toward zero approaches the J4/J6 alignment.
     let mut q = q_at(0, &Z);
-    let c0 = condition_number(&model.jacobian(&q), p.char_length_m).expect("finite");
+    let c0 = condition_number(&model.jacobian(&q), p.char_length_m, &SvdWarmStart::new())
+        .expect("finite");
     assert!(c0 < p.cond_decel, "reference pose well conditioned ({c0})");
     let mut seen_decel = false;
     while q[4] > 0.0 {
         q[4] -= 0.001;
-        let c = condition_number(&model.jacobian(&q), p.char_length_m).expect("finite");
+        let c = condition_number(&model.jacobian(&q), p.char_length_m, &SvdWarmStart::new())
+            .expect("finite");
         let s = condition_scale(c, p.cond_decel, p.cond_halt);
         seen_decel |= s > 0.0 && s < 1.0;
         if s == 0.0 {
