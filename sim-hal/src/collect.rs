@@ -8,7 +8,10 @@
 //! 2. `moves_per_press` times: move both pads (smoothly, at once) to new random poses `r_j` in the
 //!    task space, settle, capture `I_j`, and form the pair (target `I_j`, current `I_{j-1}`,
 //!    label `r_j - r_{j-1}` per arm);
-//! 3. back to `r_0`, lift. The return's leftover wrinkle height is recorded in the summary; the
+//! 3. optionally ([`CollectConfig::fine_moves`]) a few more moves and captures near `r_0`, the
+//!    last exactly at it: near-zero labels against the flat `I_0` with the cloth as a return
+//!    leaves it, which is what the servo loop sees as it converges;
+//! 4. back to `r_0`, lift. The return's leftover wrinkle height is recorded in the summary; the
 //!    next episode starts from a fresh flat cloth, so that every episode depends on its index
 //!    alone and the data do not depend on the thread count.
 //!
@@ -74,6 +77,15 @@ pub struct CollectConfig {
     pub image_side_px: usize,
     /// Random moves per press (the paper's `max_step_2 - 1` = 4 pairs per press).
     pub moves_per_press: usize,
+    /// Moves after the random ones back near `r_0` (uniform within [`CollectConfig::fine_half_width_m`]
+    /// and [`CollectConfig::fine_half_angle_rad`] of it, the last one exactly to `r_0`), each
+    /// captured: the servo loop's own end game, a cloth that went away and came back, against
+    /// the flat `I_0`. 0 (the default) is the paper's Algorithm 1 alone.
+    pub fine_moves: usize,
+    /// Half-width of the fine moves about `r_0` in x and y, m.
+    pub fine_half_width_m: f64,
+    /// Half-angle of the fine moves about `r_0` about z, rad.
+    pub fine_half_angle_rad: f64,
     /// Simulated control period, s.
     pub control_dt_s: f64,
     /// Settling after pressing down, s.
@@ -96,6 +108,9 @@ impl Default for CollectConfig {
             threads: 2,
             image_side_px: 128,
             moves_per_press: 4,
+            fine_moves: 0,
+            fine_half_width_m: 0.001,
+            fine_half_angle_rad: 1.0f64.to_radians(),
             control_dt_s: 0.001,
             press_settle_s: 0.15,
             move_s: 0.4,
@@ -170,7 +185,7 @@ pub struct Capture {
 pub struct Episode {
     /// Episode index.
     pub index: usize,
-    /// `moves_per_press + 1` captures, `I_0` first.
+    /// `moves_per_press + fine_moves + 1` captures, `I_0` first.
     pub captures: Vec<Capture>,
     /// Highest point of the cloth after the pads went back to `r_0`, m.
     pub returned_max_height_m: f64,
@@ -403,6 +418,27 @@ impl Collector {
             captures.push(self.capture(&next, frame_base + j as u64));
             last = next;
         }
+        let (w, a) = (self.cfg.fine_half_width_m, self.cfg.fine_half_angle_rad);
+        for k in 1..=self.cfg.fine_moves {
+            let next = if k == self.cfg.fine_moves {
+                r0
+            } else {
+                let near = |c: f64, h: f64, lim: f64, rng: &mut ChaCha8Rng| {
+                    (c + rng.random_range(-h..=h)).clamp(-lim, lim)
+                };
+                [0, 1].map(|i| {
+                    [
+                        near(r0[i][0], w, TASK_HALF_WIDTH_M, &mut rng),
+                        near(r0[i][1], w, TASK_HALF_WIDTH_M, &mut rng),
+                        near(r0[i][2], a, TASK_HALF_ANGLE_RAD, &mut rng),
+                    ]
+                })
+            };
+            self.move_pads(&last, &next, self.cfg.settle_s);
+            let j = self.cfg.moves_per_press + k;
+            captures.push(self.capture(&next, frame_base + j as u64));
+            last = next;
+        }
         self.move_pads(&last, &r0, self.cfg.settle_s);
         let returned_max_height_m = self.cloth.max_height_m();
         self.hold(&r0, false, 0.01);
@@ -559,7 +595,28 @@ pub fn collect(
     std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
     let probe = Collector::new(cfg.clone())?;
     let side = cfg.image_side_px;
-    let episodes = cfg.pairs.div_ceil(cfg.moves_per_press);
+    if !(cfg.fine_half_width_m >= 0.0 && cfg.fine_half_width_m <= TASK_HALF_WIDTH_M) {
+        return Err(CollectError::Config {
+            field: "fine_half_width_m",
+            value: cfg.fine_half_width_m,
+            accepted: "0..=TASK_HALF_WIDTH_M (0.005)",
+        });
+    }
+    if !(cfg.fine_half_angle_rad >= 0.0 && cfg.fine_half_angle_rad <= TASK_HALF_ANGLE_RAD) {
+        return Err(CollectError::Config {
+            field: "fine_half_angle_rad",
+            value: cfg.fine_half_angle_rad,
+            accepted: "0..=TASK_HALF_ANGLE_RAD (5 deg)",
+        });
+    }
+    if cfg.moves_per_press + cfg.fine_moves >= 64 {
+        return Err(CollectError::Config {
+            field: "fine_moves",
+            value: cfg.fine_moves as f64,
+            accepted: "moves_per_press + fine_moves < 64 (frame numbering)",
+        });
+    }
+    let episodes = cfg.pairs.div_ceil(cfg.moves_per_press + cfg.fine_moves);
     let threads = cfg.threads.clamp(1, episodes.max(1));
 
     let target_path = out_dir.join("target.u8");
@@ -688,12 +745,16 @@ pub fn collect(
          \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B\",\
          \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)\",\
          \"label\":\"pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)\",\
-         \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\",\"task_half_width_m\":",
+         \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\",\"moves_per_press\":{},\"fine_moves\":{},\"fine_half_width_m\":{},\"fine_half_angle_rad\":{},\"task_half_width_m\":",
         cfg.seed,
         side * side,
         cfg.camera.width_px,
         cfg.camera.height_px,
         cfg.camera.width_px.min(cfg.camera.height_px),
+        cfg.moves_per_press,
+        cfg.fine_moves,
+        cfg.fine_half_width_m,
+        cfg.fine_half_angle_rad,
     );
     json_f64(&mut json, TASK_HALF_WIDTH_M);
     json.push_str(",\"task_half_angle_rad\":");

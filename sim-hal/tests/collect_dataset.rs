@@ -1,7 +1,7 @@
 //! `collect` writes a dataset whose bytes do not depend on the thread count, in the documented
 //! layout.
 
-use sim_hal::collect::{CollectConfig, collect};
+use sim_hal::collect::{CollectConfig, Collector, collect};
 use std::path::PathBuf;
 
 fn out_dir(name: &str) -> PathBuf {
@@ -59,6 +59,49 @@ fn collect_is_deterministic_across_thread_counts_and_documented() {
     let t = std::fs::read(runs[0].join("target.u8")).expect("read");
     let c = std::fs::read(runs[0].join("current.u8")).expect("read");
     assert_eq!(t[..side * side], c[side * side..2 * side * side]);
+}
+
+#[test]
+fn fine_moves_end_near_and_then_at_the_press_pose() {
+    let cfg = CollectConfig {
+        fine_moves: 3,
+        seed: 5,
+        ..CollectConfig::default()
+    };
+    let (w, a) = (cfg.fine_half_width_m, cfg.fine_half_angle_rad);
+    let mut c = Collector::new(cfg).expect("collector");
+    let ep = c.episode(0).expect("episode");
+    assert_eq!(ep.captures.len(), 1 + 4 + 3);
+    let r0 = ep.captures[0].pad_cell;
+    for (k, cap) in ep.captures[5..].iter().enumerate() {
+        for (pad, pad0) in cap.pad_cell.iter().zip(&r0) {
+            let d = [0, 1, 5].map(|i| (pad[i] - pad0[i]).abs());
+            if k == 2 {
+                assert!(d.iter().all(|v| *v < 1e-12), "last fine move is r_0: {d:?}");
+            } else {
+                assert!(
+                    d[0] <= w + 1e-12 && d[1] <= w + 1e-12 && d[2] <= a + 1e-12,
+                    "{d:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn collect_with_fine_moves_counts_pairs_per_episode() {
+    let dir = out_dir("collect_fine");
+    let cfg = CollectConfig {
+        pairs: 14,
+        seed: 3,
+        fine_moves: 3,
+        ..CollectConfig::default()
+    };
+    let s = collect(&cfg, &dir, &mut |_| {}).expect("collect");
+    assert_eq!((s.pairs, s.episodes), (14, 2));
+    let labels = std::fs::read_to_string(dir.join("labels.json")).expect("labels");
+    assert!(labels.contains("\"fine_moves\":3"));
+    assert_eq!(labels.matches("\"step\":7").count(), 2);
 }
 
 /// On demand (`cargo test -p sim-hal --test collect_dataset -- --ignored --nocapture`): the

@@ -28,6 +28,10 @@ pub struct Args {
     /// Side of the stored square images, px.
     #[arg(long, default_value_t = 128)]
     pub image_side: usize,
+    /// Extra captures per press near r_0 (within 1 mm and 1 deg, the last exactly at r_0) after
+    /// Algorithm 1's four random moves: near-zero labels in the state a servo run ends in.
+    #[arg(long, default_value_t = 0)]
+    pub fine_moves: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -36,6 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         threads: args.threads.max(1),
         image_side_px: args.image_side,
+        fine_moves: args.fine_moves,
         ..CollectConfig::default()
     };
     let bar = ProgressBar::new(args.pairs as u64);
