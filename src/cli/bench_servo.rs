@@ -39,7 +39,8 @@ use sim_hal::camera::{Camera, CameraParams};
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
@@ -54,6 +55,11 @@ pub const TOL_DEG: f64 = 0.5;
 pub const TOL_HEIGHT_MM: f64 = 1.0;
 pub const HOLD_S: f64 = 0.5;
 pub const WINDOW_S: f64 = 7.0;
+/// "Near the target" for the network-error column: within 1 mm and 1 deg (twice the tolerance).
+const NEAR_MM: f64 = 1.0;
+const NEAR_DEG: f64 = 1.0;
+/// The end of the window over which the settled network error is split into bias and jitter, s.
+const SETTLED_S: f64 = 2.0;
 /// Longest perturbation move, simulated seconds.
 const PERTURB_S: f64 = 10.0;
 
@@ -87,6 +93,10 @@ pub struct Args {
     pub no_ft_model: Option<PathBuf>,
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Episodes run at once (each on its own thread; results do not depend on it). With more
+    /// than one, the reported inference times include the contention between them.
+    #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
+    pub jobs: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,6 +115,9 @@ impl Method {
         }
     }
 }
+
+/// An episode's outcome and the inference times measured in it, ns.
+type EpisodeRun = (Episode, Vec<u64>);
 
 /// One episode's outcome.
 #[derive(Debug, Clone, Serialize)]
@@ -127,6 +140,17 @@ struct Episode {
     /// for the oracle.
     perception_error_mm: Option<f64>,
     perception_error_deg: Option<f64>,
+    /// The same over the frames where the arm was within [`NEAR_MM`] and [`NEAR_DEG`] of its
+    /// target: the error that decides where the loop settles.
+    perception_error_near_mm: Option<f64>,
+    perception_error_near_deg: Option<f64>,
+    /// Over the last [`SETTLED_S`] of the window, the worst arm's network error split into its
+    /// mean (bias: what averaging corrections cannot remove) and its standard deviation over
+    /// frames (jitter: what it can), x-y mm and rz deg.
+    settled_bias_mm: Option<f64>,
+    settled_bias_deg: Option<f64>,
+    settled_jitter_mm: Option<f64>,
+    settled_jitter_deg: Option<f64>,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
 }
@@ -154,6 +178,14 @@ struct MethodReport {
     /// Median over episodes of the mean network error on the frames it saw (x-y mm, rz deg).
     perception_error_mm: Option<f64>,
     perception_error_deg: Option<f64>,
+    /// The same near the target (see [`Episode::perception_error_near_mm`]).
+    perception_error_near_mm: Option<f64>,
+    perception_error_near_deg: Option<f64>,
+    /// Medians over episodes of [`Episode::settled_bias_mm`] and the rest.
+    settled_bias_mm: Option<f64>,
+    settled_bias_deg: Option<f64>,
+    settled_jitter_mm: Option<f64>,
+    settled_jitter_deg: Option<f64>,
     episodes: Vec<Episode>,
 }
 
@@ -192,6 +224,10 @@ struct Loop {
     inference_ns: Vec<u64>,
     /// Sums of |network - truth| per arm and frame: x-y mm, rz deg, count.
     perception_err: [f64; 3],
+    /// The same, over the frames near the target only.
+    perception_err_near: [f64; 3],
+    /// Network minus truth per arm and frame (capture time; x m, y m, rz rad), arm A then B.
+    signed_err: Vec<(u64, [f64; 3])>,
     error: Option<String>,
 }
 
@@ -254,9 +290,20 @@ impl CycleHook<Cell> for Loop {
                         // separates perception from control when an episode fails.
                         for ((p, g), d) in poses.iter().zip(&self.target).zip(&out.delta) {
                             let t = pose_delta(p, g);
-                            self.perception_err[0] += (d[0] - t[0]).hypot(d[1] - t[1]) * 1e3;
-                            self.perception_err[1] += (d[5] - t[5]).abs().to_degrees();
+                            self.signed_err
+                                .push((now_ns, [d[0] - t[0], d[1] - t[1], d[5] - t[5]]));
+                            let mm = (d[0] - t[0]).hypot(d[1] - t[1]) * 1e3;
+                            let deg = (d[5] - t[5]).abs().to_degrees();
+                            self.perception_err[0] += mm;
+                            self.perception_err[1] += deg;
                             self.perception_err[2] += 1.0;
+                            if t[0].hypot(t[1]) * 1e3 <= NEAR_MM
+                                && t[5].abs().to_degrees() <= NEAR_DEG
+                            {
+                                self.perception_err_near[0] += mm;
+                                self.perception_err_near[1] += deg;
+                                self.perception_err_near[2] += 1.0;
+                            }
                         }
                         c.delta = out.delta;
                         c.valid = 1;
@@ -377,6 +424,8 @@ fn episode(
         ssd: Vec::new(),
         inference_ns: Vec::new(),
         perception_err: [0.0; 3],
+        perception_err_near: [0.0; 3],
+        signed_err: Vec::new(),
         error: None,
     };
     let mut cell = HalCell::new(LockstepCell::new(world));
@@ -482,7 +531,12 @@ fn episode(
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
     inference_ns.append(&mut r.hook.inference_ns);
+    let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
     Ok(Episode {
+        settled_bias_mm: settled.map(|s| s[0]),
+        settled_bias_deg: settled.map(|s| s[1]),
+        settled_jitter_mm: settled.map(|s| s[2]),
+        settled_jitter_deg: settled.map(|s| s[3]),
         seed,
         initial_error_mm: initial_mm,
         initial_error_deg: initial_deg,
@@ -497,8 +551,44 @@ fn episode(
             .then(|| r.hook.perception_err[0] / r.hook.perception_err[2]),
         perception_error_deg: (r.hook.perception_err[2] > 0.0)
             .then(|| r.hook.perception_err[1] / r.hook.perception_err[2]),
+        perception_error_near_mm: (r.hook.perception_err_near[2] > 0.0)
+            .then(|| r.hook.perception_err_near[0] / r.hook.perception_err_near[2]),
+        perception_error_near_deg: (r.hook.perception_err_near[2] > 0.0)
+            .then(|| r.hook.perception_err_near[1] / r.hook.perception_err_near[2]),
         ssd: std::mem::take(&mut r.hook.ssd),
     })
+}
+
+/// `[bias mm, bias deg, jitter mm, jitter deg]` of the worst arm over the frames captured in
+/// the last `span_s` before `end_ns`: the mean error's x-y norm and |rz|, and the x-y and rz
+/// standard deviations. `errs` alternates arm A, arm B per frame.
+fn settled_error(errs: &[(u64, [f64; 3])], end_ns: u64, span_s: f64) -> Option<[f64; 4]> {
+    let from = end_ns.saturating_sub((span_s * 1e9) as u64);
+    let mut out = [0.0f64; 4];
+    let mut any = false;
+    for arm in 0..NUM_ARMS {
+        let e: Vec<[f64; 3]> = errs
+            .iter()
+            .skip(arm)
+            .step_by(NUM_ARMS)
+            .filter(|(t, _)| *t >= from)
+            .map(|(_, e)| *e)
+            .collect();
+        if e.len() < 2 {
+            continue;
+        }
+        any = true;
+        let n = e.len() as f64;
+        let mean: [f64; 3] = core::array::from_fn(|k| e.iter().map(|v| v[k]).sum::<f64>() / n);
+        let var: [f64; 3] = core::array::from_fn(|k| {
+            e.iter().map(|v| (v[k] - mean[k]).powi(2)).sum::<f64>() / (n - 1.0)
+        });
+        out[0] = out[0].max(mean[0].hypot(mean[1]) * 1e3);
+        out[1] = out[1].max(mean[2].abs().to_degrees());
+        out[2] = out[2].max((var[0] + var[1]).sqrt() * 1e3);
+        out[3] = out[3].max(var[2].sqrt().to_degrees());
+    }
+    any.then_some(out)
 }
 
 fn quantile(values: &mut [f64], q: f64) -> f64 {
@@ -547,9 +637,21 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
     };
     let perception_error_mm = median_of(|e| e.perception_error_mm);
     let perception_error_deg = median_of(|e| e.perception_error_deg);
+    let perception_error_near_mm = median_of(|e| e.perception_error_near_mm);
+    let perception_error_near_deg = median_of(|e| e.perception_error_near_deg);
+    let settled_bias_mm = median_of(|e| e.settled_bias_mm);
+    let settled_bias_deg = median_of(|e| e.settled_bias_deg);
+    let settled_jitter_mm = median_of(|e| e.settled_jitter_mm);
+    let settled_jitter_deg = median_of(|e| e.settled_jitter_deg);
     MethodReport {
         perception_error_mm,
         perception_error_deg,
+        perception_error_near_mm,
+        perception_error_near_deg,
+        settled_bias_mm,
+        settled_bias_deg,
+        settled_jitter_mm,
+        settled_jitter_deg,
         success_rate: k as f64 / n.max(1) as f64,
         success_ci95: wilson(k, n),
         final_error_mm: quantiles(mm),
@@ -561,6 +663,29 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         inference_ms,
         episodes,
     }
+}
+
+fn log_episode(method: Method, i: usize, n: usize, e: &Episode) {
+    eprintln!(
+        "bench servo: {} episode {}/{n}: {} (from A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm; final A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm)",
+        method.name(),
+        i + 1,
+        if e.converged {
+            "converged"
+        } else {
+            "not converged"
+        },
+        e.initial_error_mm[0],
+        e.initial_error_deg[0],
+        e.initial_error_mm[1],
+        e.initial_error_deg[1],
+        e.initial_max_height_mm,
+        e.final_error_mm[0],
+        e.final_error_deg[0],
+        e.final_error_mm[1],
+        e.final_error_deg[1],
+        e.max_height_mm
+    );
 }
 
 /// Runs the benchmark.
@@ -609,40 +734,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             continue;
         }
         let started = Instant::now();
+        // Episodes are independent and each is deterministic in its seed: `--jobs` workers take
+        // them in turn and the results are put back in seed order.
+        let next = AtomicUsize::new(0);
+        let slots: Mutex<Vec<Option<EpisodeRun>>> =
+            Mutex::new((0..args.episodes).map(|_| None).collect());
+        let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+        let jobs = args.jobs.clamp(1, args.episodes);
+        std::thread::scope(|scope| {
+            for _ in 0..jobs {
+                scope.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= args.episodes || failure.lock().is_ok_and(|f| f.is_some()) {
+                            return;
+                        }
+                        let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+                        let run = || -> anyhow::Result<EpisodeRun> {
+                            let perceiver = match &dir {
+                                Some(d) => Perceiver::Model(Box::new(
+                                    Definet::load(d, &LoadOptions::default())
+                                        .with_context(|| format!("loading {}", d.display()))?,
+                                )),
+                                None => Perceiver::Oracle,
+                            };
+                            let mut ns = Vec::new();
+                            let e = episode(&config, args.scenario, seed, perceiver, &mut ns)?;
+                            Ok((e, ns))
+                        };
+                        match run() {
+                            Ok((e, ns)) => {
+                                log_episode(method, i, args.episodes, &e);
+                                if let Ok(mut s) = slots.lock() {
+                                    s[i] = Some((e, ns));
+                                }
+                            }
+                            Err(e) => {
+                                if let Ok(mut f) = failure.lock() {
+                                    f.get_or_insert(e);
+                                }
+                                return;
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        if let Some(e) = failure.into_inner().ok().flatten() {
+            return Err(e);
+        }
         let mut episodes = Vec::with_capacity(args.episodes);
         let mut inference_ns = Vec::new();
-        for i in 0..args.episodes {
-            let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
-            let perceiver = match &dir {
-                Some(d) => Perceiver::Model(Box::new(
-                    Definet::load(d, &LoadOptions::default())
-                        .with_context(|| format!("loading {}", d.display()))?,
-                )),
-                None => Perceiver::Oracle,
-            };
-            let e = episode(&config, args.scenario, seed, perceiver, &mut inference_ns)?;
-            eprintln!(
-                "bench servo: {} episode {}/{}: {} (from A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm; final A {:.2} mm {:.2} deg, B {:.2} mm {:.2} deg, cloth {:.2} mm)",
-                method.name(),
-                i + 1,
-                args.episodes,
-                if e.converged {
-                    "converged"
-                } else {
-                    "not converged"
-                },
-                e.initial_error_mm[0],
-                e.initial_error_deg[0],
-                e.initial_error_mm[1],
-                e.initial_error_deg[1],
-                e.initial_max_height_mm,
-                e.final_error_mm[0],
-                e.final_error_deg[0],
-                e.final_error_mm[1],
-                e.final_error_deg[1],
-                e.max_height_mm
-            );
+        for slot in slots
+            .into_inner()
+            .map_err(|_| anyhow::anyhow!("an episode worker panicked"))?
+        {
+            let (e, mut ns) = slot.context("an episode worker stopped without a result")?;
             episodes.push(e);
+            inference_ns.append(&mut ns);
         }
         eprintln!(
             "bench servo: {} took {:.0} s of wall time",
@@ -654,12 +803,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .insert(method.name(), summarise(episodes, inference_ns));
     }
     println!(
-        "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) | network error mm / deg (median) |"
+        "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) | network error mm / deg (median) | near the target |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for (name, m) in &report.methods {
         println!(
-            "| {name} | {:.2} | [{:.2}, {:.2}] | {:.3} / {:.3} | {:.3} / {:.3} | {:.2} / {:.2} | {} | {} |",
+            "| {name} | {:.2} | [{:.2}, {:.2}] | {:.3} / {:.3} | {:.3} / {:.3} | {:.2} / {:.2} | {} | {} | {} |",
             m.success_rate,
             m.success_ci95[0],
             m.success_ci95[1],
@@ -675,8 +824,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             match (m.perception_error_mm, m.perception_error_deg) {
                 (Some(mm), Some(deg)) => format!("{mm:.2} / {deg:.2}"),
                 _ => "-".into(),
+            },
+            match (m.perception_error_near_mm, m.perception_error_near_deg) {
+                (Some(mm), Some(deg)) => format!("{mm:.2} / {deg:.2}"),
+                _ => "-".into(),
             }
         );
+    }
+    for (name, m) in &report.methods {
+        if let (Some(bm), Some(bd), Some(jm), Some(jd)) = (
+            m.settled_bias_mm,
+            m.settled_bias_deg,
+            m.settled_jitter_mm,
+            m.settled_jitter_deg,
+        ) {
+            println!(
+                "{name}: network error over the last {SETTLED_S} s (worst arm, median over episodes): bias {bm:.3} mm / {bd:.3} deg, jitter (sd over frames) {jm:.3} mm / {jd:.3} deg"
+            );
+        }
     }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
