@@ -256,6 +256,17 @@ def split_by_episode(d: ds.Dataset, val_frac: float, seed: int) -> tuple[np.ndar
     return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
 
 
+def split_appended(d: ds.Dataset, n_old: int, val_frac: float, old_seed: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The split of a dataset whose first `n_old` pairs are an earlier training run's data: those
+    pairs are split exactly as that run split them (so its validation episodes stay unseen), the
+    appended ones by their own episodes."""
+    old = ds.Dataset(d.images, d.target[:n_old], d.current[:n_old], d.poses[:n_old], d.wrenches[:n_old], d.delta[:n_old], d.roi_mask, d.recipe, d.episode[:n_old], d.states)
+    tr_o, va_o = split_by_episode(old, val_frac, old_seed)
+    new = ds.Dataset(d.images, d.target[n_old:], d.current[n_old:], d.poses[n_old:], d.wrenches[n_old:], d.delta[n_old:], d.roi_mask, d.recipe, d.episode[n_old:], d.states)
+    tr_n, va_n = split_by_episode(new, val_frac, seed)
+    return np.concatenate([tr_o, tr_n + n_old]), np.concatenate([va_o, va_n + n_old])
+
+
 def batch_tensors(d: ds.Dataset, idx: np.ndarray, spec: dict, use_ft: bool):
     cur = norm_images(d.images[d.current[idx]], spec, d.roi_mask)
     tgt = norm_images(d.images[d.target[idx]], spec, d.roi_mask)
@@ -334,8 +345,22 @@ def train(args) -> None:
     t0 = time.time()
     d = ds.load_many(args.data)
     print(f"loaded {d.n_pairs} pairs, {d.images.shape[0]} images {d.image_shape} in {time.time() - t0:.1f}s", flush=True)
-    tr, va = split_by_episode(d, args.val_frac, args.seed)
-    spec = fit_spec(d, tr, use_ft)
+    init = None
+    if args.init:
+        # Fine-tuning: the init model's weights and normalisation, and its validation episodes
+        # kept out of training (the new folders, appended after its own, get their own split).
+        init = torch.load(os.path.join(args.init, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        old_dirs = init["config"]["data"]
+        if [os.path.abspath(x) for x in args.data[: len(old_dirs)]] != [os.path.abspath(x) for x in old_dirs]:
+            raise SystemExit(f"--init {args.init}: --data must start with its training folders {old_dirs}, got {args.data}")
+        if bool(init["config"]["no_ft"]) != bool(args.no_ft):
+            raise SystemExit(f"--init {args.init}: it was trained with no_ft={init['config']['no_ft']}, this run has no_ft={args.no_ft}")
+        n_old = ds.load_many(old_dirs).n_pairs if len(old_dirs) > 1 else ds.load(old_dirs[0]).n_pairs
+        tr, va = split_appended(d, n_old, args.val_frac, init["config"]["seed"], args.seed)
+        spec = init["spec"]
+    else:
+        tr, va = split_by_episode(d, args.val_frac, args.seed)
+        spec = fit_spec(d, tr, use_ft)
     # Training set: Algorithm 1's pairs, or every ordered pair of captures within the training episodes.
     dt, tr_idx = d, tr
     if args.all_pairs and d.states is not None:
@@ -345,6 +370,9 @@ def train(args) -> None:
     spec["preprocess"] = preprocess_spec(d)
     spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
     net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft)
+    if init is not None:
+        net.load_state_dict(init["state_dict"])
+        print(f"initialised from {args.init} (epoch {init.get('epoch', '?')}), its normalisation kept", flush=True)
     opt = torch.optim.Adadelta(net.parameters(), lr=args.lr)
     weights = tuple(args.loss_weights)
     os.makedirs(args.out, exist_ok=True)
@@ -572,6 +600,7 @@ def main() -> None:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--collect-cmd", default="", help="the `vservo collect` command(s) that made the data, for metrics.json")
     t.add_argument("--episode-batch", type=int, default=8, help="press-down episodes per batch, each capture encoded once for all its pairs (0: batches of --batch pairs)")
+    t.add_argument("--init", default="", help="fine-tune: start from MODEL_DIR/checkpoint.pt, keep its normalisation and validation episodes (--data must start with its folders)")
     t.add_argument("--identity-pairs", action="store_true", help="with --episode-batch: also train on (capture, itself) with the label zero")
     t.add_argument("--lr-final", type=float, default=1.0, help="cosine-anneal the learning rate to lr * this over the run (1: constant, as in the paper)")
     t.add_argument("--ft-noise", type=float, nargs=6, default=[0.0] * 6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"), help="augment wrenches with white noise and a per-sample residual bias of this sigma (N, N m)")
