@@ -10,6 +10,30 @@ import os
 import sys
 
 
+def command_flags(c: dict) -> str:
+    """The train.sh options that reproduce a run, from its recorded config."""
+    out = []
+    if c.get("no_ft"):
+        out.append("--no-ft")
+    if c.get("init"):
+        out.append(f"--init {c['init']}")
+    out.append(f"--epochs {c['epochs']}")
+    if c.get("lr", 1.0) != 1.0:
+        out.append(f"--lr {c['lr']:g}")
+    if c.get("lr_final", 1.0) != 1.0:
+        out.append(f"--lr-final {c['lr_final']:g}")
+    if c.get("identity_pairs"):
+        out.append("--identity-pairs")
+    if list(c.get("loss_weights", [1.0] * 4)) != [1.0] * 4:
+        out.append("--loss-weights " + " ".join(f"{w:g}" for w in c["loss_weights"]))
+    if any(c.get("ft_noise", [])):
+        out.append("--ft-noise " + " ".join(f"{w:g}" for w in c["ft_noise"]))
+    out.append(f"--threads {c['threads']}")
+    if c.get("max_minutes"):
+        out.append(f"--max-minutes {c['max_minutes']:g}")
+    return " " + " ".join(out)
+
+
 def main(model_dir: str, about: str) -> None:
     m = json.load(open(os.path.join(model_dir, "metrics.json")))
     d, c = m["dataset"], m["config"]
@@ -25,9 +49,19 @@ def main(model_dir: str, about: str) -> None:
     epochs = "\n".join(
         f"| {h['epoch']} | {h.get('train_samples', '')} | {h['train_loss']:.4f} | {h['val_loss']:.4f} | {h['seconds']:.0f} |" for h in hist
     )
-    flags = " --no-ft" if c.get("no_ft") else ""
+    flags = command_flags(c)
     ft = "yes" if m["uses_force_torque"] else "no (the paper's ablation)"
     table = "\n".join(rows)
+    augment = f"; F/T noise augmentation sigma {m['augmentation']['ft_noise_sigma']}" if m.get("augmentation", {}).get("ft_noise_sigma") else ""
+    base = ""
+    bp = os.path.join(model_dir, "metrics_base.json")
+    if c.get("init") and os.path.exists(bp):
+        b = json.load(open(bp))
+        bc = b["config"]
+        base = (
+            f"\n- Fine-tuned from a model trained by `training/train.sh {','.join(b['dataset'].get('dirs', []))} MODEL{command_flags(bc)}`"
+            f" ({b['optimizer']}; best epoch {b['best_epoch']} of {len(b['history'])}); its metrics are in `metrics_base.json`."
+        )
     text = f"""# {m['model']}
 
 {about}
@@ -37,9 +71,8 @@ def main(model_dir: str, about: str) -> None:
 - Data: {d['pairs']} pairs, {d['split']}: {d['train_pairs']} training pairs
   ({d.get('train_samples_per_epoch')} samples per epoch: {d.get('train_sampling', '')}), {d['val_pairs']} validation pairs.
   Made by `{m['dataset'].get('collect_command', '')}`.
-- Training: `training/train.sh {','.join(d.get('dirs', []))} {model_dir}{flags} --threads {c['threads']} --epochs {c['epochs']} --max-minutes {c['max_minutes']}`
-  ({m['optimizer']}, {m['loss']}); best epoch {m['best_epoch']} of {len(hist)} (the time budget ends training, the last
-  epoch may be partial).
+- Training: `training/train.sh {','.join(d.get('dirs', []))} {model_dir}{flags}`
+  ({m['optimizer']}, {m['loss']}{augment}); best epoch {m['best_epoch']} of {len(hist)}.{base}
 
 Validation MAE per servoed axis (in brackets: predicting no motion), mm and deg:
 

@@ -8,9 +8,14 @@
 //! - onnxruntime (PyPI, from `.venv`) on the same per-frame work and the full graph, run as a
 //!   subprocess (`training/ort_bench.py`) in the same invocation.
 //!
+//! Both runtimes always run on the same thread count: once on 1 thread, and again on `--threads`
+//! when it is more (tract's multithreaded matrix products are perception's `multithread`
+//! feature, which the launcher enables; the perception process itself runs on 1 thread by default).
+//!
 //! `--json FILE` writes `{"threads", "tract": {"per_frame", "per_frame_camera", "full"},
-//! "onnxruntime": {"per_frame", "full"}, "ratio_p50"}` with `p50_ms`, `p99_ms`, `mean_ms`, `n` each;
-//! `ratio_p50` is tract / onnxruntime per-frame p50.
+//! "onnxruntime": {"per_frame", "full"}, "ratio_p50", "runs": [...]}` with `p50_ms`, `p99_ms`,
+//! `mean_ms`, `n` each: the top level is the `--threads` run, `runs` holds every thread count
+//! (same shape); `ratio_p50` is tract / onnxruntime per-frame p50.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -30,8 +35,7 @@ pub struct Args {
     /// Model folder (encoder.onnx, head.onnx, full.onnx).
     #[arg(long, default_value = "models/definet-small")]
     pub model: PathBuf,
-    /// Threads for both runtimes (tract uses more than one only when built with perception's
-    /// `multithread` feature).
+    /// Threads for both runtimes (each also runs on 1 thread when this is more).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Timed frames per configuration.
@@ -89,7 +93,7 @@ fn noise(w: usize, h: usize, seed: u64) -> Vec<u8> {
         .collect()
 }
 
-fn ort(args: &Args) -> anyhow::Result<Value> {
+fn ort(args: &Args, threads: usize) -> anyhow::Result<Value> {
     let script = PathBuf::from("training/ort_bench.py");
     if !args.python.exists() || !script.exists() {
         bail!(
@@ -102,10 +106,10 @@ fn ort(args: &Args) -> anyhow::Result<Value> {
         .arg(&script)
         .arg("--model")
         .arg(&args.model)
-        .args(["--threads", &args.threads.to_string()])
+        .args(["--threads", &threads.to_string()])
         .args(["--iters", &args.iters.to_string()])
         .args(["--warmup", &args.warmup.to_string()])
-        .env("OMP_NUM_THREADS", args.threads.to_string())
+        .env("OMP_NUM_THREADS", threads.to_string())
         .output()
         .with_context(|| format!("running {}", args.python.display()))?;
     if !out.status.success() {
@@ -118,23 +122,17 @@ fn ort(args: &Args) -> anyhow::Result<Value> {
     serde_json::from_slice(&out.stdout).context("training/ort_bench.py printed no JSON")
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.iters == 0 {
-        bail!("--iters is 0, expected at least 1");
-    }
+/// Both runtimes at one thread count: `{"threads", "tract": {...}, "onnxruntime": {...},
+/// "ratio_p50"}`.
+fn at_threads(args: &Args, threads: usize) -> anyhow::Result<Value> {
     let mut net = Definet::load(
         &args.model,
         &LoadOptions {
             full: true,
-            threads: args.threads,
+            threads,
         },
     )
     .with_context(|| format!("--model {}", args.model.display()))?;
-    let tract_threads = if perception::MULTITHREAD {
-        args.threads
-    } else {
-        1
-    };
     let [_, _, h, w] = net.spec().image.shape;
     let p = net.spec().preprocess.clone();
     let target = noise(w, h, 1);
@@ -164,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let ort = if args.no_ort {
         Value::Null
     } else {
-        ort(&args)?
+        ort(args, threads)?
     };
     let ratio = match (
         per_frame["p50_ms"].as_f64(),
@@ -173,43 +171,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (Some(t), Some(o)) if o > 0.0 => json!(t / o),
         _ => Value::Null,
     };
-    let report = json!({
-        "model": args.model.display().to_string(),
-        "model_id": format!("{:#018x}", net.model_id()),
-        "input": [w, h],
-        "threads": args.threads,
-        "tract_threads": tract_threads,
+    Ok(json!({
+        "threads": threads,
         "tract": {"per_frame": per_frame, "per_frame_camera": per_frame_camera, "full": full},
         "onnxruntime": ort,
         "ratio_p50": ratio,
-    });
-    println!(
-        "model {} ({}), input {w}x{h}, threads {} (tract uses {tract_threads}), {} frames after {} warm-up",
-        args.model.display(),
-        report["model_id"].as_str().unwrap_or("?"),
-        args.threads,
-        args.iters,
-        args.warmup
-    );
+    }))
+}
+
+fn print_table(r: &Value) {
     println!(
         "{:<44} {:>9} {:>9} {:>9}",
-        "", "p50 ms", "p99 ms", "mean ms"
+        format!("{} thread(s)", r["threads"]),
+        "p50 ms",
+        "p99 ms",
+        "mean ms"
     );
     let rows = [
-        (
-            "tract per frame (target cached)",
-            &report["tract"]["per_frame"],
-        ),
+        ("tract per frame (target cached)", &r["tract"]["per_frame"]),
         (
             "tract per frame from 640x480 (crop+resize)",
-            &report["tract"]["per_frame_camera"],
+            &r["tract"]["per_frame_camera"],
         ),
-        ("tract full graph", &report["tract"]["full"]),
+        ("tract full graph", &r["tract"]["full"]),
         (
             "onnxruntime per frame (target cached)",
-            &report["onnxruntime"]["per_frame"],
+            &r["onnxruntime"]["per_frame"],
         ),
-        ("onnxruntime full graph", &report["onnxruntime"]["full"]),
+        ("onnxruntime full graph", &r["onnxruntime"]["full"]),
     ];
     for (name, v) in rows {
         if let (Some(a), Some(b), Some(c)) = (
@@ -220,17 +209,66 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("{name:<44} {a:>9.3} {b:>9.3} {c:>9.3}");
         }
     }
-    if let Some(r) = ratio.as_f64() {
-        println!("tract / onnxruntime per-frame p50: {r:.2}");
+    if let Some(x) = r["ratio_p50"].as_f64() {
+        println!("tract / onnxruntime per-frame p50: {x:.2}");
     }
-    if let Some(p99) = report["tract"]["per_frame"]["p99_ms"].as_f64() {
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.iters == 0 {
+        bail!("--iters is 0, expected at least 1");
+    }
+    if args.threads == 0 {
+        bail!("--threads is 0, expected at least 1");
+    }
+    if args.threads > 1 && !perception::MULTITHREAD {
+        bail!(
+            "--threads {}: this build of perception is single-threaded (its `multithread` feature is off); pass --threads 1",
+            args.threads
+        );
+    }
+    // Both runtimes on the same thread count, always at 1 and at --threads when it is more.
+    let mut runs = vec![at_threads(&args, 1)?];
+    if args.threads > 1 {
+        runs.push(at_threads(&args, args.threads)?);
+    }
+    let main = runs.last().cloned().unwrap_or(Value::Null);
+    let model_id = Definet::load(
+        &args.model,
+        &LoadOptions {
+            full: false,
+            threads: 1,
+        },
+    )
+    .map(|n| format!("{:#018x}", n.model_id()))
+    .unwrap_or_default();
+    let report = json!({
+        "model": args.model.display().to_string(),
+        "model_id": model_id,
+        "threads": main["threads"],
+        "tract": main["tract"],
+        "onnxruntime": main["onnxruntime"],
+        "ratio_p50": main["ratio_p50"],
+        "runs": runs,
+    });
+    println!(
+        "model {} ({}), {} frames after {} warm-up, each runtime on the same thread count",
+        args.model.display(),
+        model_id,
+        args.iters,
+        args.warmup
+    );
+    for r in &runs {
+        print_table(r);
+    }
+    if let Some(p99) = runs[0]["tract"]["per_frame"]["p99_ms"].as_f64() {
         let verdict = if p99 < FRAME_BUDGET_MS {
             "within"
         } else {
             "OVER"
         };
         println!(
-            "tract per-frame p99 {p99:.3} ms: {verdict} the 60 fps budget of {FRAME_BUDGET_MS:.1} ms"
+            "tract per-frame p99 on 1 thread {p99:.3} ms: {verdict} the 60 fps budget of {FRAME_BUDGET_MS:.1} ms"
         );
     }
     if let Some(path) = &args.json {
