@@ -449,7 +449,7 @@ def write_metrics(args, d, tr, va, spec, history, best, use_ft, n_train_samples)
             "image_shape": list(d.image_shape),
             "train_pairs": int(len(tr)),
             "train_samples_per_epoch": n_train_samples,
-            "train_sampling": ("all ordered pairs of captures within each training episode (20 per press for 5 captures)" if args.all_pairs else "Algorithm 1 pairs")
+            "train_sampling": ("all ordered pairs of captures within each training episode (n(n-1) per press for n captures: 20 for Algorithm 1's 5)" if args.all_pairs else "Algorithm 1 pairs")
             + (f", {args.episode_batch} episodes per batch, each capture encoded once" if args.episode_batch > 0 and args.all_pairs else "")
             + (", plus each capture paired with itself (label zero)" if args.identity_pairs and args.episode_batch > 0 and args.all_pairs else ""),
             "val_pairs": int(len(va)),
