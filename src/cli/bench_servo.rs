@@ -116,6 +116,46 @@ impl Method {
     }
 }
 
+/// The network's error against the simulator's truth, x-y mm and rz deg; all `None` for the
+/// oracle. Per episode, and as medians over episodes in a [`MethodReport`].
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+struct NetworkError {
+    /// Mean |network output - true r* - r| over the frames it saw.
+    perception_error_mm: Option<f64>,
+    perception_error_deg: Option<f64>,
+    /// The same over the frames where the arm was within [`NEAR_MM`] and [`NEAR_DEG`] of its
+    /// target: the error that decides where the loop settles.
+    perception_error_near_mm: Option<f64>,
+    perception_error_near_deg: Option<f64>,
+    /// Over the last [`SETTLED_S`] of the window, the worst arm's error split into its mean
+    /// (bias: what averaging corrections cannot remove) and its standard deviation over frames
+    /// (jitter: what it can).
+    settled_bias_mm: Option<f64>,
+    settled_bias_deg: Option<f64>,
+    settled_jitter_mm: Option<f64>,
+    settled_jitter_deg: Option<f64>,
+}
+
+impl NetworkError {
+    /// Field by field, the median over the episodes that have a value.
+    fn median(all: &[NetworkError]) -> NetworkError {
+        let m = |f: fn(&NetworkError) -> Option<f64>| {
+            let mut v: Vec<f64> = all.iter().filter_map(f).collect();
+            (!v.is_empty()).then(|| quantile(&mut v, 0.5))
+        };
+        NetworkError {
+            perception_error_mm: m(|e| e.perception_error_mm),
+            perception_error_deg: m(|e| e.perception_error_deg),
+            perception_error_near_mm: m(|e| e.perception_error_near_mm),
+            perception_error_near_deg: m(|e| e.perception_error_near_deg),
+            settled_bias_mm: m(|e| e.settled_bias_mm),
+            settled_bias_deg: m(|e| e.settled_bias_deg),
+            settled_jitter_mm: m(|e| e.settled_jitter_mm),
+            settled_jitter_deg: m(|e| e.settled_jitter_deg),
+        }
+    }
+}
+
 /// An episode's outcome and the inference times measured in it, ns.
 type EpisodeRun = (Episode, Vec<u64>);
 
@@ -136,21 +176,9 @@ struct Episode {
     final_error_mm: [f64; 2],
     final_error_deg: [f64; 2],
     max_height_mm: f64,
-    /// Mean |network output - true r* - r| over the episode's frames (x-y mm, rz deg); `None`
-    /// for the oracle.
-    perception_error_mm: Option<f64>,
-    perception_error_deg: Option<f64>,
-    /// The same over the frames where the arm was within [`NEAR_MM`] and [`NEAR_DEG`] of its
-    /// target: the error that decides where the loop settles.
-    perception_error_near_mm: Option<f64>,
-    perception_error_near_deg: Option<f64>,
-    /// Over the last [`SETTLED_S`] of the window, the worst arm's network error split into its
-    /// mean (bias: what averaging corrections cannot remove) and its standard deviation over
-    /// frames (jitter: what it can), x-y mm and rz deg.
-    settled_bias_mm: Option<f64>,
-    settled_bias_deg: Option<f64>,
-    settled_jitter_mm: Option<f64>,
-    settled_jitter_deg: Option<f64>,
+    /// The network's error against the truth in this episode.
+    #[serde(flatten)]
+    network: NetworkError,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
 }
@@ -175,17 +203,9 @@ struct MethodReport {
     max_height_mm: Quantiles,
     time_to_converge_s: Median,
     inference_ms: Option<Quantiles>,
-    /// Median over episodes of the mean network error on the frames it saw (x-y mm, rz deg).
-    perception_error_mm: Option<f64>,
-    perception_error_deg: Option<f64>,
-    /// The same near the target (see [`Episode::perception_error_near_mm`]).
-    perception_error_near_mm: Option<f64>,
-    perception_error_near_deg: Option<f64>,
-    /// Medians over episodes of [`Episode::settled_bias_mm`] and the rest.
-    settled_bias_mm: Option<f64>,
-    settled_bias_deg: Option<f64>,
-    settled_jitter_mm: Option<f64>,
-    settled_jitter_deg: Option<f64>,
+    /// Medians over the episodes of their network errors.
+    #[serde(flatten)]
+    network: NetworkError,
     episodes: Vec<Episode>,
 }
 
@@ -532,11 +552,19 @@ fn episode(
     let (final_mm, final_deg) = errors(world, &target);
     inference_ns.append(&mut r.hook.inference_ns);
     let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
-    Ok(Episode {
+    let mean = |sum: &[f64; 3], k: usize| (sum[2] > 0.0).then(|| sum[k] / sum[2]);
+    let network = NetworkError {
+        perception_error_mm: mean(&r.hook.perception_err, 0),
+        perception_error_deg: mean(&r.hook.perception_err, 1),
+        perception_error_near_mm: mean(&r.hook.perception_err_near, 0),
+        perception_error_near_deg: mean(&r.hook.perception_err_near, 1),
         settled_bias_mm: settled.map(|s| s[0]),
         settled_bias_deg: settled.map(|s| s[1]),
         settled_jitter_mm: settled.map(|s| s[2]),
         settled_jitter_deg: settled.map(|s| s[3]),
+    };
+    Ok(Episode {
+        network,
         seed,
         initial_error_mm: initial_mm,
         initial_error_deg: initial_deg,
@@ -547,14 +575,6 @@ fn episode(
         final_error_mm: final_mm,
         final_error_deg: final_deg,
         max_height_mm: world.contact().max_height_m() * 1e3,
-        perception_error_mm: (r.hook.perception_err[2] > 0.0)
-            .then(|| r.hook.perception_err[0] / r.hook.perception_err[2]),
-        perception_error_deg: (r.hook.perception_err[2] > 0.0)
-            .then(|| r.hook.perception_err[1] / r.hook.perception_err[2]),
-        perception_error_near_mm: (r.hook.perception_err_near[2] > 0.0)
-            .then(|| r.hook.perception_err_near[0] / r.hook.perception_err_near[2]),
-        perception_error_near_deg: (r.hook.perception_err_near[2] > 0.0)
-            .then(|| r.hook.perception_err_near[1] / r.hook.perception_err_near[2]),
         ssd: std::mem::take(&mut r.hook.ssd),
     })
 }
@@ -631,27 +651,9 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         .collect();
     let inference_ms = (!inference_ns.is_empty())
         .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
-    let median_of = |f: fn(&Episode) -> Option<f64>| {
-        let mut v: Vec<f64> = episodes.iter().filter_map(f).collect();
-        (!v.is_empty()).then(|| quantile(&mut v, 0.5))
-    };
-    let perception_error_mm = median_of(|e| e.perception_error_mm);
-    let perception_error_deg = median_of(|e| e.perception_error_deg);
-    let perception_error_near_mm = median_of(|e| e.perception_error_near_mm);
-    let perception_error_near_deg = median_of(|e| e.perception_error_near_deg);
-    let settled_bias_mm = median_of(|e| e.settled_bias_mm);
-    let settled_bias_deg = median_of(|e| e.settled_bias_deg);
-    let settled_jitter_mm = median_of(|e| e.settled_jitter_mm);
-    let settled_jitter_deg = median_of(|e| e.settled_jitter_deg);
+    let network = NetworkError::median(&episodes.iter().map(|e| e.network).collect::<Vec<_>>());
     MethodReport {
-        perception_error_mm,
-        perception_error_deg,
-        perception_error_near_mm,
-        perception_error_near_deg,
-        settled_bias_mm,
-        settled_bias_deg,
-        settled_jitter_mm,
-        settled_jitter_deg,
+        network,
         success_rate: k as f64 / n.max(1) as f64,
         success_ci95: wilson(k, n),
         final_error_mm: quantiles(mm),
@@ -821,11 +823,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.time_to_converge_s
                 .median
                 .map_or("-".into(), |t| format!("{t:.2}")),
-            match (m.perception_error_mm, m.perception_error_deg) {
+            match (
+                m.network.perception_error_mm,
+                m.network.perception_error_deg
+            ) {
                 (Some(mm), Some(deg)) => format!("{mm:.2} / {deg:.2}"),
                 _ => "-".into(),
             },
-            match (m.perception_error_near_mm, m.perception_error_near_deg) {
+            match (
+                m.network.perception_error_near_mm,
+                m.network.perception_error_near_deg
+            ) {
                 (Some(mm), Some(deg)) => format!("{mm:.2} / {deg:.2}"),
                 _ => "-".into(),
             }
@@ -833,10 +841,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     for (name, m) in &report.methods {
         if let (Some(bm), Some(bd), Some(jm), Some(jd)) = (
-            m.settled_bias_mm,
-            m.settled_bias_deg,
-            m.settled_jitter_mm,
-            m.settled_jitter_deg,
+            m.network.settled_bias_mm,
+            m.network.settled_bias_deg,
+            m.network.settled_jitter_mm,
+            m.network.settled_jitter_deg,
         ) {
             println!(
                 "{name}: network error over the last {SETTLED_S} s (worst arm, median over episodes): bias {bm:.3} mm / {bd:.3} deg, jitter (sd over frames) {jm:.3} mm / {jd:.3} deg"
