@@ -209,6 +209,23 @@ struct PadContact {
     torque_z_nm: f64,
     /// Whether the pad pressed during the last substep (to see press and lift transitions).
     was_pressing: bool,
+    /// How the stuck patch has slipped against the pad since the pad went down.
+    slip: PadSlip,
+}
+
+/// How the patch stuck to a pad has slipped against the pad since the pad went down: a patch
+/// point that was at `a` in the pad frame when the pad pressed is now at `R(turn_rad) a + shift_m`.
+///
+/// Zero while the load stays under static friction. After a slip the fabric no longer returns
+/// to where it was when the pad returns to its pose: the pad pose that puts the fabric back is
+/// the old one composed with the inverse slip, which is what a fabric-only observer (a camera
+/// that cannot see the pads, a force sensor) converges to.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PadSlip {
+    /// Translation in the pad frame, m.
+    pub shift_m: [f64; 2],
+    /// Rotation about the pad axis, rad.
+    pub turn_rad: f64,
 }
 
 /// The cloth simulation. See the module docs.
@@ -494,6 +511,7 @@ impl Cloth {
             force_n: [0.0; 3],
             torque_z_nm: 0.0,
             was_pressing: false,
+            slip: PadSlip::default(),
         };
         let mut cloth = Self {
             substep_s: 1.0 / p.substep_hz,
@@ -540,6 +558,7 @@ impl Cloth {
             pad.force_n = [0.0; 3];
             pad.torque_z_nm = 0.0;
             pad.was_pressing = false;
+            pad.slip = PadSlip::default();
         }
         self.accum_s = 0.0;
         self.weights_dirty = true;
@@ -594,6 +613,11 @@ impl Cloth {
         self.pads.get(i).map_or(0.0, |p| p.torque_z_nm)
     }
 
+    /// How pad `i`'s stuck patch has slipped since the pad went down; zero while lifted.
+    pub fn pad_slip(&self, i: usize) -> PadSlip {
+        self.pads.get(i).map_or(PadSlip::default(), |p| p.slip)
+    }
+
     /// Number of particles stuck to pad `i`.
     pub fn pad_attached_count(&self, i: usize) -> usize {
         self.pads.get(i).map_or(0, |p| p.attached.len())
@@ -644,6 +668,7 @@ impl Cloth {
         let tag = i as u8 + 1;
         let inv = 1.0 / self.particle_mass_kg;
         if pad.pressing && !self.pads[i].was_pressing {
+            self.pads[i].slip = PadSlip::default();
             let r2 = PAD_RADIUS_M * PAD_RADIUS_M;
             for k in 0..self.pos.len() {
                 if self.owner[k] != FREE {
@@ -668,6 +693,7 @@ impl Cloth {
             self.pads[i].attached.clear();
             self.pads[i].force_n = [0.0; 3];
             self.pads[i].torque_z_nm = 0.0;
+            self.pads[i].slip = PadSlip::default();
         }
         self.pads[i].was_pressing = pad.pressing;
     }
@@ -905,6 +931,13 @@ impl Cloth {
         // The shift in the pad frame.
         let local_shift = [co * shift[0] + s * shift[1], -s * shift[0] + co * shift[1]];
         let (st, ct) = turn.sin_cos();
+        let slip = &mut self.pads[i].slip;
+        let t = slip.shift_m;
+        slip.shift_m = [
+            ct * t[0] - st * t[1] + local_shift[0],
+            st * t[0] + ct * t[1] + local_shift[1],
+        ];
+        slip.turn_rad += turn;
         for &k in &self.pads[i].attached {
             let a = &mut self.anchor_m[k as usize];
             let rotated = [ct * a[0] - st * a[1], st * a[0] + ct * a[1]];
@@ -933,6 +966,68 @@ mod tests {
         };
         let e = Cloth::new(p, 0).err();
         assert_eq!(e.map(|e| e.field), Some("substep_hz"));
+    }
+
+    /// Rotates pad A to `deg` over 1 s and back over 1 s, then holds 0.5 s; returns the slip
+    /// record and the measured rotation of the particles that started under the pad.
+    fn twist_and_return(deg: f64) -> (PadSlip, f64) {
+        let mut cloth = Cloth::new(ClothParams::default(), 1).expect("params");
+        let pads = |rz: f64| {
+            [
+                PadPose::pressing_at(PAD_A_REF_CELL_M, rz),
+                PadPose::pressing_at(PAD_B_REF_CELL_M, 0.0),
+            ]
+        };
+        for _ in 0..500 {
+            cloth.step(0.001, &pads(0.0));
+        }
+        let c = PAD_A_REF_CELL_M;
+        let under: Vec<(usize, [f64; 2])> = cloth
+            .positions_cell_m()
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| {
+                let r = [p[0] - c[0], p[1] - c[1]];
+                (r[0].hypot(r[1]) < 0.9 * PAD_RADIUS_M).then_some((i, r))
+            })
+            .collect();
+        let th = deg.to_radians();
+        for k in 0..2500 {
+            let f = if k < 1000 {
+                k as f64 / 1000.0
+            } else {
+                (2000 - k.min(2000)) as f64 / 1000.0
+            };
+            cloth.step(0.001, &pads(th * f));
+        }
+        let p = cloth.positions_cell_m();
+        let (mut sin, mut cos) = (0.0, 0.0);
+        for &(i, r0) in &under {
+            let r = [p[i][0] - c[0], p[i][1] - c[1]];
+            sin += r0[0] * r[1] - r0[1] * r[0];
+            cos += r0[0] * r[0] + r0[1] * r[1];
+        }
+        (cloth.pad_slip(0), sin.atan2(cos))
+    }
+
+    #[test]
+    fn a_small_twist_does_not_slip() {
+        let (slip, patch) = twist_and_return(2.0);
+        assert!(slip.turn_rad.abs() < 1e-9, "{slip:?}");
+        assert!(patch.abs() < 1e-6, "the patch came back to {patch} rad");
+    }
+
+    #[test]
+    fn a_large_twist_slips_and_the_record_says_by_how_much() {
+        let (slip, patch) = twist_and_return(4.0);
+        // The torque limit (mu N 2/3 R = 0.067 N m) is reached near 2.8 deg of twist.
+        let turn = slip.turn_rad.to_degrees();
+        assert!((-1.5..-0.2).contains(&turn), "slip {turn} deg");
+        // The pad is back at 0: the patch sits where the slip left it.
+        assert!(
+            (patch - slip.turn_rad).abs() < 1e-3,
+            "patch {patch} rad, slip {slip:?}"
+        );
     }
 
     #[test]

@@ -176,6 +176,16 @@ struct Episode {
     final_error_mm: [f64; 2],
     final_error_deg: [f64; 2],
     max_height_mm: f64,
+    /// Per arm, how far the fabric slipped under the pad (`sim_hal::cloth::PadSlip`) moved
+    /// the pad pose that puts the fabric back as the target image shows it, away from the
+    /// target pose: x-y mm and rz deg at the end of the window. A method that sees only the
+    /// fabric (pads masked in the image, force/torque) converges there, not to the target.
+    slip_shift_mm: [f64; 2],
+    slip_shift_deg: [f64; 2],
+    /// Per arm, the final pad pose's distance from that fabric-consistent pose, mm and deg:
+    /// how well the method put the fabric back, whatever the slip.
+    fabric_error_mm: [f64; 2],
+    fabric_error_deg: [f64; 2],
     /// The network's error against the truth in this episode.
     #[serde(flatten)]
     network: NetworkError,
@@ -203,6 +213,15 @@ struct MethodReport {
     max_height_mm: Quantiles,
     time_to_converge_s: Median,
     inference_ms: Option<Quantiles>,
+    /// Final error of each arm against the fabric-consistent pose (see [`Episode`]).
+    fabric_error_mm: Quantiles,
+    fabric_error_deg: Quantiles,
+    /// Episodes where the slip moved some arm's fabric-consistent pose beyond the tolerance:
+    /// restoring the fabric cannot meet the pose criterion there.
+    slipped_beyond_tolerance: usize,
+    /// Success over the other episodes, and its 95% interval.
+    success_rate_without_slip: Option<f64>,
+    success_ci95_without_slip: [f64; 2],
     /// Medians over the episodes of their network errors.
     #[serde(flatten)]
     network: NetworkError,
@@ -416,6 +435,48 @@ fn errors(world: &World, target: &[Pose; NUM_ARMS]) -> ([f64; 2], [f64; 2]) {
     (mm, deg)
 }
 
+/// A pose on the table, cell frame: x-y m and rz rad.
+type Planar = ([f64; 2], f64);
+
+/// `a` then `b`, with `b` expressed in `a`'s frame.
+fn compose(a: Planar, b: Planar) -> Planar {
+    let (s, c) = a.1.sin_cos();
+    (
+        [
+            a.0[0] + c * b.0[0] - s * b.0[1],
+            a.0[1] + s * b.0[0] + c * b.0[1],
+        ],
+        a.1 + b.1,
+    )
+}
+
+fn inverse(a: Planar) -> Planar {
+    let (s, c) = a.1.sin_cos();
+    ([-(c * a.0[0] + s * a.0[1]), s * a.0[0] - c * a.0[1]], -a.1)
+}
+
+/// Distance of two planar poses: x-y mm, |rz| deg.
+fn planar_distance(a: Planar, b: Planar) -> (f64, f64) {
+    let d =
+        (a.1 - b.1 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    (
+        (a.0[0] - b.0[0]).hypot(a.0[1] - b.0[1]) * 1e3,
+        d.abs().to_degrees(),
+    )
+}
+
+/// Each pad's pose on the table and its patch's slip.
+fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
+    core::array::from_fn(|i| {
+        let p = &world.pads()[i];
+        let s = world.contact().pad_slip(i);
+        (
+            ([p.pos_cell_m[0], p.pos_cell_m[1]], p.rz_rad),
+            (s.shift_m, s.turn_rad),
+        )
+    })
+}
+
 fn episode(
     config: &Config,
     scenario: Scenario,
@@ -474,6 +535,7 @@ fn episode(
     let world = r.cell.cell.bus().world();
     let target = ArmId::ALL.map(|a| world.flange_pose_base(a));
     r.hook.target = target;
+    let at_target = pads_and_slips(world);
     r.hook.render(r.cell.cell.bus().world());
     r.hook.target_frame.copy_from_slice(&r.hook.frame);
     if let Perceiver::Model(m) = &mut r.hook.perceiver {
@@ -550,6 +612,16 @@ fn episode(
     }
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
+    let mut slip_shift = ([0.0; 2], [0.0; 2]);
+    let mut fabric_error = ([0.0; 2], [0.0; 2]);
+    for (i, ((pad_t, slip_t), (pad_f, slip_f))) in
+        at_target.into_iter().zip(pads_and_slips(world)).enumerate()
+    {
+        // The pad pose whose patch lies where the target's patch lay.
+        let fabric_pose = compose(compose(pad_t, slip_t), inverse(slip_f));
+        (slip_shift.0[i], slip_shift.1[i]) = planar_distance(fabric_pose, pad_t);
+        (fabric_error.0[i], fabric_error.1[i]) = planar_distance(pad_f, fabric_pose);
+    }
     inference_ns.append(&mut r.hook.inference_ns);
     let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
     let mean = |sum: &[f64; 3], k: usize| (sum[2] > 0.0).then(|| sum[k] / sum[2]);
@@ -575,6 +647,10 @@ fn episode(
         final_error_mm: final_mm,
         final_error_deg: final_deg,
         max_height_mm: world.contact().max_height_m() * 1e3,
+        slip_shift_mm: slip_shift.0,
+        slip_shift_deg: slip_shift.1,
+        fabric_error_mm: fabric_error.0,
+        fabric_error_deg: fabric_error.1,
         ssd: std::mem::take(&mut r.hook.ssd),
     })
 }
@@ -652,7 +728,20 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
     let inference_ms = (!inference_ns.is_empty())
         .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
     let network = NetworkError::median(&episodes.iter().map(|e| e.network).collect::<Vec<_>>());
+    let slipped = |e: &Episode| {
+        e.slip_shift_mm.iter().any(|v| *v > TOL_MM) || e.slip_shift_deg.iter().any(|v| *v > TOL_DEG)
+    };
+    let n_slip = episodes.iter().filter(|e| slipped(e)).count();
+    let k_rest = episodes
+        .iter()
+        .filter(|e| !slipped(e) && e.converged)
+        .count();
     MethodReport {
+        fabric_error_mm: quantiles(episodes.iter().flat_map(|e| e.fabric_error_mm).collect()),
+        fabric_error_deg: quantiles(episodes.iter().flat_map(|e| e.fabric_error_deg).collect()),
+        slipped_beyond_tolerance: n_slip,
+        success_rate_without_slip: (n > n_slip).then(|| k_rest as f64 / (n - n_slip) as f64),
+        success_ci95_without_slip: wilson(k_rest, n - n_slip),
         network,
         success_rate: k as f64 / n.max(1) as f64,
         success_ci95: wilson(k, n),
@@ -851,9 +940,53 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
     }
+    for (name, m) in &report.methods {
+        println!(
+            "{name}: {} of {} episodes slipped beyond the tolerance (the fabric-consistent pose of an arm is over {TOL_MM} mm or {TOL_DEG} deg from its target); success over the others {}; final error against the fabric-consistent pose (median / p95) {:.3} / {:.3} mm, {:.3} / {:.3} deg",
+            m.slipped_beyond_tolerance,
+            m.episodes.len(),
+            m.success_rate_without_slip.map_or("-".into(), |r| format!(
+                "{r:.2} [{:.2}, {:.2}]",
+                m.success_ci95_without_slip[0], m.success_ci95_without_slip[1]
+            )),
+            m.fabric_error_mm.median,
+            m.fabric_error_mm.p95,
+            m.fabric_error_deg.median,
+            m.fabric_error_deg.p95,
+        );
+    }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pose_composed_with_its_inverse_is_the_identity() {
+        let a: Planar = ([0.012, -0.034], 0.7);
+        for p in [compose(a, inverse(a)), compose(inverse(a), a)] {
+            assert!(p.0[0].abs() < 1e-15 && p.0[1].abs() < 1e-15 && p.1.abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn the_fabric_consistent_pose_undoes_the_slip() {
+        // The target pad at (-0.09, 0) yawed 0.2 rad, no slip then; since then the patch
+        // turned by -0.01 rad and shifted 1 mm along the pad's x.
+        let pad_t: Planar = ([-0.09, 0.0], 0.2);
+        let slip: Planar = ([0.001, 0.0], -0.01);
+        let fabric_pose = compose(compose(pad_t, ([0.0; 2], 0.0)), inverse(slip));
+        // That pad pose puts the slipped patch exactly where the target's patch was.
+        let patch = compose(fabric_pose, slip);
+        let (mm, deg) = planar_distance(patch, pad_t);
+        assert!(mm < 1e-12 && deg < 1e-12, "{mm} mm {deg} deg");
+        let (mm, deg) = planar_distance(fabric_pose, pad_t);
+        assert!((deg - 0.01f64.to_degrees()).abs() < 1e-12, "{deg}");
+        assert!((mm - 1.0).abs() < 0.01, "{mm}");
+    }
 }
