@@ -19,6 +19,12 @@
 //! PBVS move inside the task space (scenario), hold, then servo. It succeeds when both arms are
 //! within 0.5 mm and 0.5 deg of the target and the cloth's highest point is under 1 mm, held
 //! for 0.5 s, within 7 s of simulated time.
+//!
+//! Beside that pose criterion each episode records what the fabric's slip under the pads did to
+//! it: the pad pose that would put the slipped fabric back where the target image has it, its
+//! distance from the target, and the final error against it. Where a slip moved that pose beyond
+//! the tolerance, a method that sees only the fabric cannot succeed; the report counts those
+//! episodes and gives the success rate over the others.
 
 use crate::report::images;
 use anyhow::{Context, bail};
