@@ -195,6 +195,8 @@ struct Episode {
     /// The network's error against the truth in this episode.
     #[serde(flatten)]
     network: NetworkError,
+    /// Mean SSD between target and current image over the last [`HOLD_S`] of the window.
+    final_ssd: f64,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
 }
@@ -219,6 +221,12 @@ struct MethodReport {
     max_height_mm: Quantiles,
     time_to_converge_s: Median,
     inference_ms: Option<Quantiles>,
+    final_ssd: Quantiles,
+    /// Episodes whose final image is farther from the target image (higher final SSD) than
+    /// the oracle's final image in the same episode, when the oracle ran: where the method
+    /// settled away from a pose whose image matches the target better, its perception, not
+    /// the fabric, decided where it stopped.
+    final_ssd_above_oracle: Option<usize>,
     /// Final error of each arm against the fabric-consistent pose (see [`Episode`]).
     fabric_error_mm: Quantiles,
     fabric_error_deg: Quantiles,
@@ -657,6 +665,11 @@ fn episode(
         slip_shift_deg: slip_shift.1,
         fabric_error_mm: fabric_error.0,
         fabric_error_deg: fabric_error.1,
+        final_ssd: {
+            let ssd = &r.hook.ssd;
+            let last = &ssd[ssd.len().saturating_sub((HOLD_S * 60.0) as usize)..];
+            last.iter().sum::<f64>() / last.len().max(1) as f64
+        },
         ssd: std::mem::take(&mut r.hook.ssd),
     })
 }
@@ -754,6 +767,8 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         final_error_mm: quantiles(mm),
         final_error_deg: quantiles(deg),
         max_height_mm: quantiles(height),
+        final_ssd: quantiles(episodes.iter().map(|e| e.final_ssd).collect()),
+        final_ssd_above_oracle: None,
         time_to_converge_s: Median {
             median: (!times.is_empty()).then(|| quantile(&mut times, 0.5)),
         },
@@ -899,6 +914,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .methods
             .insert(method.name(), summarise(episodes, inference_ns));
     }
+    let oracle_ssd: Option<Vec<f64>> = report
+        .methods
+        .get("oracle")
+        .map(|m| m.episodes.iter().map(|e| e.final_ssd).collect());
+    if let Some(o) = &oracle_ssd {
+        for (name, m) in report.methods.iter_mut() {
+            if *name != "oracle" {
+                m.final_ssd_above_oracle = Some(
+                    m.episodes
+                        .iter()
+                        .zip(o)
+                        .filter(|(e, o)| e.final_ssd > **o)
+                        .count(),
+                );
+            }
+        }
+    }
     println!(
         "| method | success | 95% CI | final mm (median / p95) | final deg (median / p95) | cloth max mm (median / p95) | time to converge s (median) | network error mm / deg (median) | near the target |"
     );
@@ -959,6 +991,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.fabric_error_mm.p95,
             m.fabric_error_deg.median,
             m.fabric_error_deg.p95,
+        );
+    }
+    for (name, m) in &report.methods {
+        println!(
+            "{name}: final SSD to the target image (median / p95) {:.1} / {:.1}{}",
+            m.final_ssd.median,
+            m.final_ssd.p95,
+            m.final_ssd_above_oracle.map_or(String::new(), |k| format!(
+                "; above the oracle's in {k} of {} episodes",
+                m.episodes.len()
+            )),
         );
     }
     if let Some(path) = &args.json {
