@@ -218,8 +218,9 @@ struct PadContact {
 ///
 /// Zero while the load stays under static friction. After a slip the fabric no longer returns
 /// to where it was when the pad returns to its pose: the pad pose that puts the fabric back is
-/// the old one composed with the inverse slip, which is what a fabric-only observer (a camera
-/// that cannot see the pads, a force sensor) converges to.
+/// the old one composed with the inverse slip: where an observer of the fabric alone (a camera
+/// that cannot see the pads, a force sensor) would put the pad, were the rest of the fabric
+/// back in its old state too.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PadSlip {
     /// Translation in the pad frame, m.

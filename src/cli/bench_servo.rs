@@ -185,7 +185,7 @@ struct Episode {
     /// Per arm, how far the fabric slipped under the pad (`sim_hal::cloth::PadSlip`) moved
     /// the pad pose that puts the fabric back as the target image shows it, away from the
     /// target pose: x-y mm and rz deg at the end of the window. A method that sees only the
-    /// fabric (pads masked in the image, force/torque) converges there, not to the target.
+    /// fabric (pads masked in the image, force/torque) aims there, not at the target.
     slip_shift_mm: [f64; 2],
     slip_shift_deg: [f64; 2],
     /// Per arm, the final pad pose's distance from that fabric-consistent pose, mm and deg:
