@@ -449,33 +449,15 @@ fn errors(world: &World, target: &[Pose; NUM_ARMS]) -> ([f64; 2], [f64; 2]) {
     (mm, deg)
 }
 
-/// A pose on the table, cell frame: x-y m and rz rad.
-type Planar = ([f64; 2], f64);
+/// A pose on the table, cell frame.
+type Planar = nalgebra::Isometry2<f64>;
 
-/// `a` then `b`, with `b` expressed in `a`'s frame.
-fn compose(a: Planar, b: Planar) -> Planar {
-    let (s, c) = a.1.sin_cos();
+/// Distance of two poses on the table: x-y mm, |rz| deg.
+fn planar_distance(a: &Planar, b: &Planar) -> (f64, f64) {
+    let d = a.inverse() * b;
     (
-        [
-            a.0[0] + c * b.0[0] - s * b.0[1],
-            a.0[1] + s * b.0[0] + c * b.0[1],
-        ],
-        a.1 + b.1,
-    )
-}
-
-fn inverse(a: Planar) -> Planar {
-    let (s, c) = a.1.sin_cos();
-    ([-(c * a.0[0] + s * a.0[1]), s * a.0[0] - c * a.0[1]], -a.1)
-}
-
-/// Distance of two planar poses: x-y mm, |rz| deg.
-fn planar_distance(a: Planar, b: Planar) -> (f64, f64) {
-    let d =
-        (a.1 - b.1 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    (
-        (a.0[0] - b.0[0]).hypot(a.0[1] - b.0[1]) * 1e3,
-        d.abs().to_degrees(),
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().abs().to_degrees(),
     )
 }
 
@@ -485,8 +467,11 @@ fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
         let p = &world.pads()[i];
         let s = world.contact().pad_slip(i);
         (
-            ([p.pos_cell_m[0], p.pos_cell_m[1]], p.rz_rad),
-            (s.shift_m, s.turn_rad),
+            Planar::new(
+                nalgebra::Vector2::new(p.pos_cell_m[0], p.pos_cell_m[1]),
+                p.rz_rad,
+            ),
+            Planar::new(s.shift_m.into(), s.turn_rad),
         )
     })
 }
@@ -632,9 +617,9 @@ fn episode(
         at_target.into_iter().zip(pads_and_slips(world)).enumerate()
     {
         // The pad pose whose patch lies where the target's patch lay.
-        let fabric_pose = compose(compose(pad_t, slip_t), inverse(slip_f));
-        (slip_shift.0[i], slip_shift.1[i]) = planar_distance(fabric_pose, pad_t);
-        (fabric_error.0[i], fabric_error.1[i]) = planar_distance(pad_f, fabric_pose);
+        let fabric_pose = pad_t * slip_t * slip_f.inverse();
+        (slip_shift.0[i], slip_shift.1[i]) = planar_distance(&fabric_pose, &pad_t);
+        (fabric_error.0[i], fabric_error.1[i]) = planar_distance(&pad_f, &fabric_pose);
     }
     inference_ns.append(&mut r.hook.inference_ns);
     let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
@@ -1016,25 +1001,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_pose_composed_with_its_inverse_is_the_identity() {
-        let a: Planar = ([0.012, -0.034], 0.7);
-        for p in [compose(a, inverse(a)), compose(inverse(a), a)] {
-            assert!(p.0[0].abs() < 1e-15 && p.0[1].abs() < 1e-15 && p.1.abs() < 1e-15);
-        }
-    }
-
-    #[test]
     fn the_fabric_consistent_pose_undoes_the_slip() {
         // The target pad at (-0.09, 0) yawed 0.2 rad, no slip then; since then the patch
         // turned by -0.01 rad and shifted 1 mm along the pad's x.
-        let pad_t: Planar = ([-0.09, 0.0], 0.2);
-        let slip: Planar = ([0.001, 0.0], -0.01);
-        let fabric_pose = compose(compose(pad_t, ([0.0; 2], 0.0)), inverse(slip));
+        let pad_t = Planar::new(nalgebra::Vector2::new(-0.09, 0.0), 0.2);
+        let slip = Planar::new(nalgebra::Vector2::new(0.001, 0.0), -0.01);
+        let fabric_pose = pad_t * Planar::identity() * slip.inverse();
         // That pad pose puts the slipped patch exactly where the target's patch was.
-        let patch = compose(fabric_pose, slip);
-        let (mm, deg) = planar_distance(patch, pad_t);
+        let (mm, deg) = planar_distance(&(fabric_pose * slip), &pad_t);
         assert!(mm < 1e-12 && deg < 1e-12, "{mm} mm {deg} deg");
-        let (mm, deg) = planar_distance(fabric_pose, pad_t);
+        let (mm, deg) = planar_distance(&fabric_pose, &pad_t);
         assert!((deg - 0.01f64.to_degrees()).abs() < 1e-12, "{deg}");
         assert!((mm - 1.0).abs() < 0.01, "{mm}");
     }
