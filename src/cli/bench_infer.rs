@@ -123,8 +123,8 @@ fn ort(args: &Args, threads: usize) -> anyhow::Result<Value> {
 }
 
 /// Both runtimes at one thread count: `{"threads", "tract": {...}, "onnxruntime": {...},
-/// "ratio_p50"}`.
-fn at_threads(args: &Args, threads: usize) -> anyhow::Result<Value> {
+/// "ratio_p50"}`, and the id of the model that tract ran.
+fn at_threads(args: &Args, threads: usize) -> anyhow::Result<(Value, u64)> {
     let mut net = Definet::load(
         &args.model,
         &LoadOptions {
@@ -171,12 +171,13 @@ fn at_threads(args: &Args, threads: usize) -> anyhow::Result<Value> {
         (Some(t), Some(o)) if o > 0.0 => json!(t / o),
         _ => Value::Null,
     };
-    Ok(json!({
+    let report = json!({
         "threads": threads,
         "tract": {"per_frame": per_frame, "per_frame_camera": per_frame_camera, "full": full},
         "onnxruntime": ort,
         "ratio_p50": ratio,
-    }))
+    });
+    Ok((report, net.model_id()))
 }
 
 fn print_table(r: &Value) {
@@ -228,20 +229,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     // Both runtimes on the same thread count, always at 1 and at --threads when it is more.
-    let mut runs = vec![at_threads(&args, 1)?];
+    let (first, id) = at_threads(&args, 1)?;
+    let model_id = format!("{id:#018x}");
+    let mut runs = vec![first];
     if args.threads > 1 {
-        runs.push(at_threads(&args, args.threads)?);
+        runs.push(at_threads(&args, args.threads)?.0);
     }
     let main = runs.last().cloned().unwrap_or(Value::Null);
-    let model_id = Definet::load(
-        &args.model,
-        &LoadOptions {
-            full: false,
-            threads: 1,
-        },
-    )
-    .map(|n| format!("{:#018x}", n.model_id()))
-    .unwrap_or_default();
     let report = json!({
         "model": args.model.display().to_string(),
         "model_id": model_id,
