@@ -45,6 +45,7 @@
 
 use crate::camera::{Camera, CameraParams, TASK_HALF_WIDTH_M};
 use crate::cloth::{Cloth, ClothParams, PadPose};
+use crate::world::World;
 use crate::{PAD_A_REF_CELL_M, PAD_B_REF_CELL_M, PAD_THICKNESS_M, base_in_cell, pad_ref_cell_m};
 use hal::cell::ArmId;
 use hal::kinematics::{self, reference};
@@ -180,6 +181,31 @@ pub struct Capture {
     pub max_height_m: f64,
 }
 
+impl Capture {
+    /// A capture of `world`'s current state, `image` its stored image ([`StoredImage`]): the
+    /// flange poses from the simulated arms' true joints in their base frames, the true wrench
+    /// in each sensor frame, the pads and the cloth, as [`Collector`] records them for
+    /// kinematic pads.
+    pub fn of_world(world: &World<Cloth>, image: Vec<u8>) -> Self {
+        let cloth = world.contact();
+        let pads = world.pads();
+        Self {
+            image,
+            pose: ArmId::ALL.map(|a| world.flange_pose_base(a).to_array()),
+            wrench: ArmId::ALL.map(|a| world.true_wrench_sensor(a)),
+            pad_cell: [0, 1].map(|i| {
+                let p = &pads[i];
+                [p.pos_cell_m[0], p.pos_cell_m[1], 0.0, 0.0, 0.0, p.rz_rad]
+            }),
+            wrench_cell: [0, 1].map(|i| {
+                let f = cloth.pad_force_cell(i);
+                [f[0], f[1], f[2], 0.0, 0.0, cloth.pad_torque_z_nm(i)]
+            }),
+            max_height_m: cloth.max_height_m(),
+        }
+    }
+}
+
 /// The captures of one episode and its diagnostics.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Episode {
@@ -230,6 +256,55 @@ fn pad_poses(o: &Offsets, pressing: bool) -> [PadPose; 2] {
     })
 }
 
+/// A camera frame as the data set stores it: the paper's fixed ROI mask applied at full size,
+/// the centred square crop box-downsampled to `side`, and the stored-size mask applied again
+/// (box filtering blurs the mask's edge; the stored mask is the conservative one). Perception's
+/// preprocessing computes the same model input from a full frame.
+#[derive(Debug, Clone)]
+pub struct StoredImage {
+    side: usize,
+    mask_full: Vec<u8>,
+    mask_small: Vec<u8>,
+}
+
+impl StoredImage {
+    /// The masks of `camera` for images of `side` x `side` (`side` within the frame's shorter side).
+    pub fn new(camera: &Camera, side: usize) -> Self {
+        let mut mask_full = vec![0u8; camera.pixel_count()];
+        camera.roi_mask_task_space(&mut mask_full);
+        let mut mask_small = vec![0u8; side * side];
+        camera.downsample_square(&mask_full, side, true, &mut mask_small);
+        Self {
+            side,
+            mask_full,
+            mask_small,
+        }
+    }
+
+    /// The fixed ROI mask at the stored size (255 = kept).
+    pub fn mask_small(&self) -> &[u8] {
+        &self.mask_small
+    }
+
+    /// The stored image of `frame` (a full-size render of `camera`); the ROI's pixels of `frame`
+    /// are set to 0 on the way.
+    pub fn store(&self, camera: &Camera, frame: &mut [u8]) -> Vec<u8> {
+        for (p, &m) in frame.iter_mut().zip(&self.mask_full) {
+            if m == 0 {
+                *p = 0;
+            }
+        }
+        let mut image = vec![0u8; self.side * self.side];
+        camera.downsample_square(frame, self.side, false, &mut image);
+        for (p, &m) in image.iter_mut().zip(&self.mask_small) {
+            if m == 0 {
+                *p = 0;
+            }
+        }
+        image
+    }
+}
+
 /// One simulated cell for collecting: cloth, camera and scratch buffers.
 #[derive(Debug)]
 pub struct Collector {
@@ -237,8 +312,7 @@ pub struct Collector {
     cloth: Cloth,
     camera: Camera,
     frame: Vec<u8>,
-    mask_full: Vec<u8>,
-    mask_small: Vec<u8>,
+    stored: StoredImage,
     /// Control periods simulated so far (an integer, so that sums do not depend on order).
     steps: u64,
 }
@@ -260,14 +334,9 @@ impl Collector {
                 accepted: "1..=min(width_px, height_px)",
             });
         }
-        let mut mask_full = vec![0u8; n];
-        camera.roi_mask_task_space(&mut mask_full);
-        let mut mask_small = vec![0u8; side * side];
-        camera.downsample_square(&mask_full, side, true, &mut mask_small);
         Ok(Self {
             frame: vec![0u8; n],
-            mask_full,
-            mask_small,
+            stored: StoredImage::new(&camera, side),
             cloth,
             camera,
             cfg,
@@ -277,12 +346,12 @@ impl Collector {
 
     /// The fixed ROI mask at full size (255 = kept).
     pub fn roi_mask_full(&self) -> &[u8] {
-        &self.mask_full
+        &self.stored.mask_full
     }
 
     /// The fixed ROI mask at the stored size (255 = kept).
     pub fn roi_mask_small(&self) -> &[u8] {
-        &self.mask_small
+        &self.stored.mask_small
     }
 
     /// The camera.
@@ -331,21 +400,7 @@ impl Collector {
 
     fn capture(&mut self, o: &Offsets, frame_index: u64) -> Capture {
         self.render(o, true, frame_index);
-        for (p, &m) in self.frame.iter_mut().zip(&self.mask_full) {
-            if m == 0 {
-                *p = 0;
-            }
-        }
-        let side = self.cfg.image_side_px;
-        let mut image = vec![0u8; side * side];
-        self.camera
-            .downsample_square(&self.frame, side, false, &mut image);
-        // Box filtering blurs the mask edge; the stored mask is the conservative one.
-        for (p, &m) in image.iter_mut().zip(&self.mask_small) {
-            if m == 0 {
-                *p = 0;
-            }
-        }
+        let image = self.stored.store(&self.camera, &mut self.frame);
         let refs = [PAD_A_REF_CELL_M, PAD_B_REF_CELL_M];
         let pad_cell = [0, 1].map(|i| {
             [
@@ -588,11 +643,6 @@ pub fn collect(
             accepted: "> 0",
         });
     }
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| CollectError::Io { path, source }
-    };
-    std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
     let probe = Collector::new(cfg.clone())?;
     let side = cfg.image_side_px;
     if !(cfg.fine_half_width_m >= 0.0 && cfg.fine_half_width_m <= TASK_HALF_WIDTH_M) {
@@ -619,21 +669,10 @@ pub fn collect(
     let episodes = cfg.pairs.div_ceil(cfg.moves_per_press + cfg.fine_moves);
     let threads = cfg.threads.clamp(1, episodes.max(1));
 
-    let target_path = out_dir.join("target.u8");
-    let current_path = out_dir.join("current.u8");
-    let create = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
-        Ok(std::io::BufWriter::new(
-            std::fs::File::create(p).map_err(io(p))?,
-        ))
-    };
-    let mut target_file = create(&target_path)?;
-    let mut current_file = create(&current_path)?;
-
-    let mut pairs_json = String::new();
-    let mut written = 0usize;
+    let mut writer = DatasetWriter::create(out_dir, side)?;
     let mut worst_return = 0.0f64;
-    let mut height_sum = 0.0;
     let mut simulated_s = 0.0;
+    let mut next = 0usize;
     let (tx, rx) = mpsc::channel::<Result<Episode, CollectError>>();
     std::thread::scope(|scope| -> Result<(), CollectError> {
         for t in 0..threads {
@@ -661,7 +700,6 @@ pub fn collect(
         // on scheduling.
         let mut pending: std::collections::BTreeMap<usize, Episode> =
             std::collections::BTreeMap::new();
-        let mut next = 0usize;
         for msg in rx.iter() {
             let ep = msg?;
             pending.insert(ep.index, ep);
@@ -669,113 +707,41 @@ pub fn collect(
                 worst_return = worst_return.max(ep.returned_max_height_m);
                 // Summed in index order, so the total does not depend on scheduling either.
                 simulated_s += ep.simulated_s;
-                for j in 1..ep.captures.len() {
-                    if written == cfg.pairs {
-                        break;
-                    }
-                    let (cur, tgt) = (&ep.captures[j - 1], &ep.captures[j]);
-                    target_file
-                        .write_all(&tgt.image)
-                        .map_err(io(&target_path))?;
-                    current_file
-                        .write_all(&cur.image)
-                        .map_err(io(&current_path))?;
-                    let label: [[f64; 6]; 2] = [0, 1].map(|i| {
-                        kinematics::pose_delta(
-                            &Pose::from_array(cur.pose[i]),
-                            &Pose::from_array(tgt.pose[i]),
-                        )
-                    });
-                    let label_cell: [[f64; 6]; 2] = [0, 1].map(|i| {
-                        [0, 1, 2, 3, 4, 5].map(|k| tgt.pad_cell[i][k] - cur.pad_cell[i][k])
-                    });
-                    height_sum += tgt.max_height_m;
-                    if written > 0 {
-                        pairs_json.push_str(",\n");
-                    }
-                    let _ = write!(
-                        pairs_json,
-                        "{{\"index\":{written},\"episode\":{},\"step\":{j},",
-                        ep.index
-                    );
-                    for (name, rows) in [
-                        ("pose_current", &cur.pose),
-                        ("pose_target", &tgt.pose),
-                        ("wrench_current", &cur.wrench),
-                        ("wrench_target", &tgt.wrench),
-                        ("label", &label),
-                        ("pad_current_cell", &cur.pad_cell),
-                        ("pad_target_cell", &tgt.pad_cell),
-                        ("wrench_current_cell", &cur.wrench_cell),
-                        ("wrench_target_cell", &tgt.wrench_cell),
-                        ("label_cell", &label_cell),
-                    ] {
-                        let _ = write!(pairs_json, "\"{name}\":");
-                        json_rows(&mut pairs_json, rows);
-                        pairs_json.push(',');
-                    }
-                    pairs_json.push_str("\"max_height_current_m\":");
-                    json_f64(&mut pairs_json, cur.max_height_m);
-                    pairs_json.push_str(",\"max_height_target_m\":");
-                    json_f64(&mut pairs_json, tgt.max_height_m);
-                    pairs_json.push('}');
-                    written += 1;
-                }
-                progress(written);
+                writer.write_episode(&ep, cfg.pairs - writer.pairs())?;
+                progress(writer.pairs());
                 next += 1;
             }
         }
         Ok(())
     })?;
-    if next_missing(written, cfg.pairs) {
+    if next_missing(writer.pairs(), cfg.pairs) {
         return Err(CollectError::Worker);
     }
-    target_file.flush().map_err(io(&target_path))?;
-    current_file.flush().map_err(io(&current_path))?;
-
-    let mask_path = out_dir.join("roi_mask.u8");
-    std::fs::write(&mask_path, probe.roi_mask_small()).map_err(io(&mask_path))?;
-
-    let mut json = String::new();
+    let mean_max_height_m = writer.mean_target_height_m();
+    let mut meta = String::new();
     let _ = write!(
-        json,
-        "{{\"meta\":{{\"format\":\"{FORMAT}\",\"pairs\":{written},\"episodes\":{episodes},\"seed\":{},\
-         \"image_side_px\":{side},\"image_bytes\":{},\"images\":{{\"target\":\"target.u8\",\"current\":\"current.u8\",\
-         \"roi_mask\":\"roi_mask.u8\"}},\"render_width_px\":{},\"render_height_px\":{},\"crop_px\":{},\
-         \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B\",\
-         \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)\",\
-         \"label\":\"pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)\",\
-         \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\",\"moves_per_press\":{},\"fine_moves\":{},\"fine_half_width_m\":{},\"fine_half_angle_rad\":{},\"task_half_width_m\":",
+        meta,
+        "\"seed\":{},\"moves_per_press\":{},\"fine_moves\":{},\"fine_half_width_m\":{},\"fine_half_angle_rad\":{},\"task_half_width_m\":",
         cfg.seed,
-        side * side,
-        cfg.camera.width_px,
-        cfg.camera.height_px,
-        cfg.camera.width_px.min(cfg.camera.height_px),
         cfg.moves_per_press,
         cfg.fine_moves,
         cfg.fine_half_width_m,
         cfg.fine_half_angle_rad,
     );
-    json_f64(&mut json, TASK_HALF_WIDTH_M);
-    json.push_str(",\"task_half_angle_rad\":");
-    json_f64(&mut json, TASK_HALF_ANGLE_RAD);
-    json.push_str(",\"pad_ref_cell_m\":[");
-    json_f64(&mut json, PAD_A_REF_CELL_M[0]);
-    json.push(',');
-    json_f64(&mut json, PAD_A_REF_CELL_M[1]);
-    json.push(',');
-    json_f64(&mut json, PAD_B_REF_CELL_M[0]);
-    json.push(',');
-    json_f64(&mut json, PAD_B_REF_CELL_M[1]);
-    json.push_str("],\"simulated_s\":");
-    json_f64(&mut json, simulated_s);
-    json.push_str("},\n\"pairs\":[\n");
-    json.push_str(&pairs_json);
-    json.push_str("\n]}\n");
-    let labels_path = out_dir.join("labels.json");
-    std::fs::write(&labels_path, json).map_err(io(&labels_path))?;
-    let readme_path = out_dir.join("README.md");
-    std::fs::write(&readme_path, README).map_err(io(&readme_path))?;
+    json_f64(&mut meta, TASK_HALF_WIDTH_M);
+    meta.push_str(",\"task_half_angle_rad\":");
+    json_f64(&mut meta, TASK_HALF_ANGLE_RAD);
+    meta.push_str(",\"pad_ref_cell_m\":[");
+    json_f64(&mut meta, PAD_A_REF_CELL_M[0]);
+    meta.push(',');
+    json_f64(&mut meta, PAD_A_REF_CELL_M[1]);
+    meta.push(',');
+    json_f64(&mut meta, PAD_B_REF_CELL_M[0]);
+    meta.push(',');
+    json_f64(&mut meta, PAD_B_REF_CELL_M[1]);
+    meta.push_str("],\"simulated_s\":");
+    json_f64(&mut meta, simulated_s);
+    let written = writer.finish(&cfg.camera, probe.roi_mask_small(), &meta)?;
 
     write_gallery(cfg, &out_dir.join("gallery"))?;
     Ok(Summary {
@@ -783,12 +749,189 @@ pub fn collect(
         episodes,
         simulated_s,
         worst_returned_height_m: worst_return,
-        mean_max_height_m: if written > 0 {
-            height_sum / written as f64
+        mean_max_height_m,
+    })
+}
+
+/// Writes episodes of captures as a `vservo-collect-v1` folder (module docs): each episode's
+/// consecutive captures become pairs (target `I_j`, current `I_{j-1}`). [`collect`] writes
+/// Algorithm 1's episodes with it; `vservo bench servo --record` the captures of closed-loop
+/// runs.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    dir: PathBuf,
+    side: usize,
+    target: std::io::BufWriter<std::fs::File>,
+    current: std::io::BufWriter<std::fs::File>,
+    pairs_json: String,
+    pairs: usize,
+    episodes: usize,
+    target_height_sum_m: f64,
+}
+
+impl DatasetWriter {
+    /// Creates `dir` (and its parents) and the image files in it, for images of `side` x `side`.
+    ///
+    /// # Errors
+    /// When the folder or a file cannot be created.
+    pub fn create(dir: &Path, side: usize) -> Result<Self, CollectError> {
+        std::fs::create_dir_all(dir).map_err(io_error(dir))?;
+        let create = |name: &str| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
+            let p = dir.join(name);
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(&p).map_err(io_error(&p))?,
+            ))
+        };
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            side,
+            target: create("target.u8")?,
+            current: create("current.u8")?,
+            pairs_json: String::new(),
+            pairs: 0,
+            episodes: 0,
+            target_height_sum_m: 0.0,
+        })
+    }
+
+    /// Pairs written so far.
+    pub fn pairs(&self) -> usize {
+        self.pairs
+    }
+
+    /// Mean of the target captures' cloth height over the pairs written, m (0 with none).
+    pub fn mean_target_height_m(&self) -> f64 {
+        if self.pairs > 0 {
+            self.target_height_sum_m / self.pairs as f64
         } else {
             0.0
-        },
-    })
+        }
+    }
+
+    /// Writes the pairs of `ep`'s consecutive captures, at most `max_pairs` of them; returns how
+    /// many it wrote.
+    ///
+    /// # Errors
+    /// When an image file cannot be written, or a capture's image is not `side` x `side`.
+    pub fn write_episode(&mut self, ep: &Episode, max_pairs: usize) -> Result<usize, CollectError> {
+        let mut n = 0;
+        for j in 1..ep.captures.len() {
+            if n == max_pairs {
+                break;
+            }
+            let (cur, tgt) = (&ep.captures[j - 1], &ep.captures[j]);
+            for c in [cur, tgt] {
+                if c.image.len() != self.side * self.side {
+                    return Err(CollectError::Config {
+                        field: "capture image length",
+                        value: c.image.len() as f64,
+                        accepted: "image_side_px squared",
+                    });
+                }
+            }
+            let (tp, cp) = (self.dir.join("target.u8"), self.dir.join("current.u8"));
+            self.target.write_all(&tgt.image).map_err(io_error(&tp))?;
+            self.current.write_all(&cur.image).map_err(io_error(&cp))?;
+            let label: [[f64; 6]; 2] = [0, 1].map(|i| {
+                kinematics::pose_delta(
+                    &Pose::from_array(cur.pose[i]),
+                    &Pose::from_array(tgt.pose[i]),
+                )
+            });
+            let label_cell: [[f64; 6]; 2] =
+                [0, 1].map(|i| [0, 1, 2, 3, 4, 5].map(|k| tgt.pad_cell[i][k] - cur.pad_cell[i][k]));
+            self.target_height_sum_m += tgt.max_height_m;
+            let s = &mut self.pairs_json;
+            if self.pairs > 0 {
+                s.push_str(",\n");
+            }
+            let _ = write!(
+                s,
+                "{{\"index\":{},\"episode\":{},\"step\":{j},",
+                self.pairs, ep.index
+            );
+            for (name, rows) in [
+                ("pose_current", &cur.pose),
+                ("pose_target", &tgt.pose),
+                ("wrench_current", &cur.wrench),
+                ("wrench_target", &tgt.wrench),
+                ("label", &label),
+                ("pad_current_cell", &cur.pad_cell),
+                ("pad_target_cell", &tgt.pad_cell),
+                ("wrench_current_cell", &cur.wrench_cell),
+                ("wrench_target_cell", &tgt.wrench_cell),
+                ("label_cell", &label_cell),
+            ] {
+                let _ = write!(s, "\"{name}\":");
+                json_rows(s, rows);
+                s.push(',');
+            }
+            s.push_str("\"max_height_current_m\":");
+            json_f64(s, cur.max_height_m);
+            s.push_str(",\"max_height_target_m\":");
+            json_f64(s, tgt.max_height_m);
+            s.push('}');
+            self.pairs += 1;
+            n += 1;
+        }
+        self.episodes += 1;
+        Ok(n)
+    }
+
+    /// Flushes the images and writes `roi_mask.u8` (`mask_small`), `labels.json` and
+    /// `README.md`; returns the pairs written. `extra_meta` goes into `labels.json`'s `meta`
+    /// after the layout keys: JSON object members without the braces (empty for none).
+    ///
+    /// # Errors
+    /// When a file cannot be written.
+    pub fn finish(
+        mut self,
+        camera: &CameraParams,
+        mask_small: &[u8],
+        extra_meta: &str,
+    ) -> Result<usize, CollectError> {
+        let (tp, cp) = (self.dir.join("target.u8"), self.dir.join("current.u8"));
+        self.target.flush().map_err(io_error(&tp))?;
+        self.current.flush().map_err(io_error(&cp))?;
+        let mask_path = self.dir.join("roi_mask.u8");
+        std::fs::write(&mask_path, mask_small).map_err(io_error(&mask_path))?;
+        let side = self.side;
+        let mut json = String::new();
+        let _ = write!(
+            json,
+            "{{\"meta\":{{\"format\":\"{FORMAT}\",\"pairs\":{},\"episodes\":{},\
+             \"image_side_px\":{side},\"image_bytes\":{},\"images\":{{\"target\":\"target.u8\",\"current\":\"current.u8\",\
+             \"roi_mask\":\"roi_mask.u8\"}},\"render_width_px\":{},\"render_height_px\":{},\"crop_px\":{},\
+             \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B\",\
+             \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)\",\
+             \"label\":\"pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)\",\
+             \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\"",
+            self.pairs,
+            self.episodes,
+            side * side,
+            camera.width_px,
+            camera.height_px,
+            camera.width_px.min(camera.height_px),
+        );
+        if !extra_meta.is_empty() {
+            json.push(',');
+            json.push_str(extra_meta);
+        }
+        json.push_str("},\n\"pairs\":[\n");
+        json.push_str(&self.pairs_json);
+        json.push_str("\n]}\n");
+        let labels_path = self.dir.join("labels.json");
+        std::fs::write(&labels_path, json).map_err(io_error(&labels_path))?;
+        let readme_path = self.dir.join("README.md");
+        std::fs::write(&readme_path, README).map_err(io_error(&readme_path))?;
+        Ok(self.pairs)
+    }
+}
+
+/// Maps an I/O error on `path` to [`CollectError::Io`].
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> CollectError {
+    let path = path.to_path_buf();
+    move |source| CollectError::Io { path, source }
 }
 
 fn next_missing(written: usize, wanted: usize) -> bool {
