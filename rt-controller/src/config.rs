@@ -204,12 +204,27 @@ fn identity_pose() -> PoseMmDeg {
     }
 }
 
+/// How the CNN law makes its target from the corrections (`gains.cnn_target`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CnnTarget {
+    /// Paper eq. 2: each correction sets `r* = r(t_image) + delta`.
+    #[default]
+    Latest,
+    /// The mean of every correction's `r(t_image) + delta` since the servo start: the target
+    /// is static, so each correction is one more estimate of it, and an estimate biased by
+    /// where the arm stands (near the target, the fabric's memory) is averaged with the others.
+    Mean,
+}
+
 /// Servo gains.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Gains {
     /// Paper eq. 2 gain on the servoed axes, 1/s.
     pub lambda: f64,
+    /// How the CNN law's target follows the corrections.
+    pub cnn_target: CnnTarget,
     /// Gain regulating the held axes back to the reference, 1/s.
     pub hold: f64,
     pub pbvs: PbvsGains,
@@ -220,6 +235,7 @@ impl Default for Gains {
     fn default() -> Self {
         Self {
             lambda: 1.0,
+            cnn_target: CnnTarget::Latest,
             hold: 1.0,
             pbvs: PbvsGains::default(),
             ibvs: IbvsGains::default(),
@@ -1065,6 +1081,7 @@ impl Config {
             period_ns: 1_000_000_000 / self.rate_hz as u64,
             axes_mask: self.axes_mask(),
             lambda: self.gains.lambda,
+            cnn_target: self.gains.cnn_target,
             hold_gain: self.gains.hold,
             pbvs_stages: pbvs,
             pbvs_num_stages: self.gains.pbvs.stages.len().min(crate::laws::MAX_STAGES),
@@ -1145,6 +1162,7 @@ pub struct Params {
     pub period_ns: u64,
     pub axes_mask: u8,
     pub lambda: f64,
+    pub cnn_target: CnnTarget,
     pub hold_gain: f64,
     pub pbvs_stages: [PbvsStageParams; crate::laws::MAX_STAGES],
     pub pbvs_num_stages: usize,
@@ -1214,6 +1232,27 @@ mod tests {
         assert!(e.starts_with("test.toml: key `limits"), "{e}");
         assert!(e.contains("unknown field `force_max`"), "{e}");
         assert!(e.contains("force_n"), "lists the accepted keys: {e}");
+    }
+
+    #[test]
+    fn cnn_target_is_latest_when_absent_and_an_unknown_mode_lists_the_accepted() {
+        let c = Config::parse(&sim_text(), "config/sim.toml").expect("valid");
+        assert_eq!(
+            c.params().cnn_target,
+            CnnTarget::Mean,
+            "the shipped config's"
+        );
+        let text = sim_text().replace("cnn_target = \"mean\"\n", "");
+        assert_ne!(text, sim_text());
+        let c = Config::parse(&text, "test.toml").expect("valid");
+        assert_eq!(c.params().cnn_target, CnnTarget::Latest, "paper eq. 2");
+        let text = sim_text().replace("cnn_target = \"mean\"", "cnn_target = \"median\"");
+        let e = err_of(&text);
+        assert!(e.starts_with("test.toml: key `gains.cnn_target`"), "{e}");
+        assert!(
+            e.contains("median") && e.contains("`latest`") && e.contains("`mean`"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -5,7 +5,9 @@
 //! `x_dot = gain * (r* - r)`, `q_dot = DLS(J) x_dot`. Expressing all three laws as a target
 //! lets one safety stage (the task-space box) bound them all:
 //! - [`CnnLaw`], paper eq. 2 with latency compensation: a correction with `delta` and the
-//!   image's capture time sets `r* = r(t_image) + delta`; `gain = lambda`.
+//!   image's capture time sets `r* = r(t_image) + delta`; `gain = lambda`. With
+//!   [`CnnTarget::Mean`] the target is the mean of every such estimate since the servo start
+//!   instead of the newest alone (the target does not move while the arms servo to it).
 //! - [`PbvsLaw`], seed 002: staged pose targets (goal + per-stage offset), each with its own
 //!   P gain and stopping tolerance; at the last stage's tolerance the law stops.
 //! - [`IbvsLaw`], seed 003: a point feature (the projection of the flange origin in a fixed
@@ -16,8 +18,10 @@
 use ipc_types::{NUM_ARMS, POSE_DIM};
 use nalgebra::{Isometry3, Matrix2, Matrix2x6, Point3, Vector2, Vector3, Vector6};
 
-use crate::config::{CameraParams, Params, PbvsStageParams};
-use crate::kinematics::{PoseVec, clamp_box, coord_add, pose_error, rotate_pose, select_axes};
+use crate::config::{CameraParams, CnnTarget, Params, PbvsStageParams};
+use crate::kinematics::{
+    PoseVec, clamp_box, coord_add, coord_delta, pose_error, rotate_pose, select_axes,
+};
 
 /// Most PBVS stages a config may give.
 pub const MAX_STAGES: usize = 4;
@@ -74,14 +78,24 @@ pub trait Law {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CnnLaw {
     lambda: f64,
+    mode: CnnTarget,
     targets: [Option<PoseVec>; NUM_ARMS],
+    /// [`CnnTarget::Mean`]: per arm, the first estimate, the sum of every estimate's offset from
+    /// it (angles wrapped, so that a mean near +-pi stays right) and their count.
+    first: [Option<PoseVec>; NUM_ARMS],
+    offset_sum: [PoseVec; NUM_ARMS],
+    count: [u32; NUM_ARMS],
 }
 
 impl CnnLaw {
-    pub fn new(lambda: f64) -> Self {
+    pub fn new(lambda: f64, mode: CnnTarget) -> Self {
         Self {
             lambda,
+            mode,
             targets: [None; NUM_ARMS],
+            first: [None; NUM_ARMS],
+            offset_sum: [[0.0; POSE_DIM]; NUM_ARMS],
+            count: [0; NUM_ARMS],
         }
     }
 
@@ -100,9 +114,24 @@ impl CnnLaw {
                 d[k] = delta[k];
             }
         }
-        if let Some(t) = self.targets.get_mut(arm) {
-            *t = Some(coord_add(pose_at_image, &d));
+        if arm >= NUM_ARMS {
+            return;
         }
+        let estimate = coord_add(pose_at_image, &d);
+        self.targets[arm] = Some(match self.mode {
+            CnnTarget::Latest => estimate,
+            CnnTarget::Mean => {
+                let first = *self.first[arm].get_or_insert(estimate);
+                let off = coord_delta(&first, &estimate);
+                let sum = &mut self.offset_sum[arm];
+                for k in 0..POSE_DIM {
+                    sum[k] += off[k];
+                }
+                self.count[arm] += 1;
+                let n = f64::from(self.count[arm]);
+                coord_add(&first, &sum.map(|v| v / n))
+            }
+        });
     }
 
     /// The current target of `arm`, if a correction set one.
@@ -113,7 +142,7 @@ impl CnnLaw {
 
 impl Law for CnnLaw {
     fn reset(&mut self) {
-        self.targets = [None; NUM_ARMS];
+        *self = Self::new(self.lambda, self.mode);
     }
 
     fn update(&mut self, arm: usize, view: &ArmView) -> LawOutput {
@@ -382,7 +411,7 @@ impl Laws {
     pub fn new(p: &Params) -> Self {
         Self {
             active: ipc_types::ServoLaw::Cnn,
-            cnn: CnnLaw::new(p.lambda),
+            cnn: CnnLaw::new(p.lambda, p.cnn_target),
             pbvs: PbvsLaw::new(p.pbvs_stages, p.pbvs_num_stages),
             ibvs: IbvsLaw::new(p.camera, p.ibvs_kp, p.ibvs_tolerance_px),
         }
@@ -456,7 +485,7 @@ mod tests {
 
     #[test]
     fn cnn_sets_the_target_from_the_pose_at_image_time() {
-        let mut law = CnnLaw::new(1.0);
+        let mut law = CnnLaw::new(1.0, CnnTarget::Latest);
         let v = view([0.001, 0.0, 0.2, PI, 0.0, -PI], axis::PAPER, [0.005; 6]);
         assert_eq!(law.update(0, &v).target, v.pose, "no correction: stay");
         let then = [0.0, 0.0, 0.2, PI, 0.0, -PI];
@@ -467,6 +496,40 @@ mod tests {
         assert_eq!(d[2], 0.0, "z not in the mask");
         assert!((d[5] - 0.01).abs() < 1e-12);
         assert_eq!(out.gain, 1.0);
+    }
+
+    #[test]
+    fn cnn_mean_target_averages_the_estimates_across_the_angle_wrap_and_resets() {
+        let mut latest = CnnLaw::new(1.0, CnnTarget::Latest);
+        let mut mean = CnnLaw::new(1.0, CnnTarget::Mean);
+        let v = view(
+            [0.0, 0.0, 0.2, PI, 0.0, PI - 0.001],
+            axis::PAPER,
+            [0.005; 6],
+        );
+        // Three estimates of one target: rz 0.002 rad either side of +-pi, and x 1, 2, 6 mm.
+        let at = [0.0, 0.0, 0.2, PI, 0.0, PI - 0.001];
+        for (dx, drz) in [(0.001, 0.0), (0.002, 0.002), (0.006, 0.004)] {
+            latest.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER);
+            mean.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER);
+        }
+        let l = latest.update(0, &v).target;
+        assert!(
+            (l[0] - 0.006).abs() < 1e-15,
+            "latest: the newest estimate, {l:?}"
+        );
+        let m = mean.update(0, &v).target;
+        assert!((m[0] - 0.003).abs() < 1e-15, "mean of 1, 2, 6 mm: {m:?}");
+        // Mean rz: at + 0.002 = pi + 0.001, wrapped to -pi + 0.001; a naive mean of the wrapped
+        // values (pi - 0.001, -pi + 0.001, -pi + 0.003) would land near -pi / 3.
+        let want = -PI + 0.001;
+        assert!((m[5] - want).abs() < 1e-12, "rz {} vs {want}", m[5]);
+        assert_eq!(mean.update(1, &v).target, v.pose, "arm B had no correction");
+        mean.reset();
+        assert_eq!(mean.update(0, &v).target, v.pose, "a new run starts afresh");
+        mean.on_correction(0, &at, &[0.004, 0.0, 0.0, 0.0, 0.0, 0.0], axis::PAPER);
+        let m = mean.update(0, &v).target;
+        assert!((m[0] - 0.004).abs() < 1e-15, "{m:?}");
     }
 
     #[test]
