@@ -64,3 +64,102 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
         "{m}"
     );
 }
+
+/// `--record` writes the closed loop's own states as a training set: the flat target capture,
+/// then one capture per record time, chained as consecutive pairs whose poses are the world's.
+#[test]
+fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
+    let dir = std::env::temp_dir().join(format!("vservo_record_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("r.json");
+    let rec = dir.join("rec");
+    let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args([
+            "bench",
+            "servo",
+            "--episodes",
+            "1",
+            "--methods",
+            "cnn,oracle",
+        ])
+        .args(["--seed", "3", "--json"])
+        .arg(&out)
+        .arg("--record")
+        .arg(&rec)
+        .status()
+        .expect("vservo runs");
+    assert!(status.success(), "vservo bench servo failed: {status}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).expect("valid json");
+    let labels: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("cnn/labels.json")).unwrap())
+            .expect("valid labels.json");
+    let target = std::fs::read(rec.join("cnn/target.u8")).unwrap();
+    let current = std::fs::read(rec.join("cnn/current.u8")).unwrap();
+    let mask = std::fs::read(rec.join("cnn/roi_mask.u8")).unwrap();
+    // The oracle has no network to train: nothing is recorded for it.
+    let oracle_recorded = rec.join("oracle").exists();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(!oracle_recorded);
+
+    let meta = &labels["meta"];
+    assert_eq!(meta["format"], "vservo-collect-v1");
+    let times = meta["record_at_s"].as_array().unwrap();
+    let pairs = labels["pairs"].as_array().unwrap();
+    // Target capture + one per record time, chained: one pair fewer than captures.
+    assert_eq!(pairs.len(), times.len());
+    assert_eq!(meta["pairs"].as_u64().unwrap() as usize, pairs.len());
+    let side = meta["image_side_px"].as_u64().unwrap() as usize;
+    let n = side * side;
+    assert_eq!(target.len(), pairs.len() * n);
+    assert_eq!(current.len(), pairs.len() * n);
+    assert_eq!(mask.len(), n);
+    let rows = |p: &serde_json::Value, k: &str| -> Vec<Vec<f64>> {
+        p[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                r.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect()
+            })
+            .collect()
+    };
+    for j in 1..pairs.len() {
+        // Capture j is pair j-1's target and pair j's current, images and poses alike.
+        assert_eq!(
+            rows(&pairs[j], "pose_current"),
+            rows(&pairs[j - 1], "pose_target")
+        );
+        assert_eq!(
+            current[j * n..(j + 1) * n],
+            target[(j - 1) * n..j * n],
+            "capture {j}"
+        );
+    }
+    for img in [&target, &current] {
+        for (k, (&p, &m)) in img.iter().zip(mask.iter().cycle()).enumerate() {
+            assert!(m != 0 || p == 0, "pixel {k} is masked but {p}");
+        }
+    }
+    // The first capture is the target, the last the state at the end of the window: their
+    // difference is the episode's final error in the report.
+    let first = rows(&pairs[0], "pose_current");
+    let last = rows(&pairs[pairs.len() - 1], "pose_target");
+    let e = &report["methods"]["cnn"]["episodes"][0];
+    for arm in 0..2 {
+        let mm = (last[arm][0] - first[arm][0]).hypot(last[arm][1] - first[arm][1]) * 1e3;
+        let mut drz = last[arm][5] - first[arm][5];
+        drz = (drz + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+            - std::f64::consts::PI;
+        let want_mm = e["final_error_mm"][arm].as_f64().unwrap();
+        let want_deg = e["final_error_deg"][arm].as_f64().unwrap();
+        assert!((mm - want_mm).abs() < 1e-6, "arm {arm}: {mm} vs {want_mm}");
+        assert!(
+            (drz.abs().to_degrees() - want_deg).abs() < 1e-6,
+            "arm {arm}: {drz} vs {want_deg}"
+        );
+    }
+}

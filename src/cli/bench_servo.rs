@@ -25,6 +25,10 @@
 //! distance from the target, and the final error against it. Where a slip moved that pose beyond
 //! the tolerance, a method that sees only the fabric cannot succeed; the report counts those
 //! episodes and gives the success rate over the others.
+//!
+//! `--record DIR` also writes what each model method's own servo runs passed through as a
+//! training set (`vservo-collect-v1`, labels from the simulator's truth): the states the network
+//! meets in closed loop, which Algorithm 1's random moves need not cover (DAgger's idea).
 
 use crate::report::images;
 use anyhow::{Context, bail};
@@ -42,6 +46,7 @@ use rt_controller::hal_io::HalCell;
 use rt_controller::runner::{CycleHook, NoMessages, RunLimits, Runner, SimClock};
 use serde::Serialize;
 use sim_hal::camera::{Camera, CameraParams};
+use sim_hal::collect::{Capture, DatasetWriter, StoredImage};
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 use std::path::PathBuf;
@@ -49,6 +54,8 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
+/// Side of the `--record` images, px: the collector's default, the shipped model's input.
+const STORED_SIDE_PX: usize = 128;
 const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
 const SHIPPED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small");
 const NO_FT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small-noft");
@@ -99,11 +106,25 @@ pub struct Args {
     pub no_ft_model: Option<PathBuf>,
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Controller configuration (default: the shipped `config/sim.toml`, embedded); its
+    /// `[hal]` section is not used, the episodes run in lockstep.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Episodes run at once (each on its own thread; results do not depend on it). With more
     /// than one, the reported inference times include the contention between them.
     #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
     pub jobs: usize,
+    /// Also write each model method's closed-loop captures as training data, one
+    /// `vservo-collect-v1` folder per method (`DIR/cnn`, `DIR/no_ft`): per episode the flat
+    /// target capture, then the states the method's own servo run passed through at
+    /// [`RECORD_AT_S`], labelled with the true pose differences (DAgger-style data).
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
 }
+
+/// Servo times (s from the servo start) at which `--record` captures the closed loop's state:
+/// the perturbed start, the approach, and the settled end where the network's bias shows.
+pub const RECORD_AT_S: [f64; 9] = [0.0, 0.25, 0.5, 1.0, 1.5, 2.5, 4.0, 5.5, WINDOW_S];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Method {
@@ -173,6 +194,12 @@ struct Episode {
     initial_error_mm: [f64; 2],
     initial_error_deg: [f64; 2],
     initial_max_height_mm: f64,
+    /// Per arm, the pad's signed offset from its target pose on the table at the servo start and
+    /// at the end of the window: `[dx mm, dy mm, drz deg]` of the pad in the target pad's frame.
+    /// The distances above lose the direction; these show whether an arm stops short of its
+    /// target or overshoots it.
+    initial_offset: [[f64; 3]; 2],
+    final_offset: [[f64; 3]; 2],
     /// FNV-1a of every joint position of both arms, every 10 ms of the servo phase: two runs
     /// with the same seed give the same digest exactly when their trajectories are identical.
     trajectory_fnv: String,
@@ -199,6 +226,9 @@ struct Episode {
     final_ssd: f64,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
+    /// With `--record`: the target capture, then the captures at [`RECORD_AT_S`].
+    #[serde(skip)]
+    captures: Vec<Capture>,
 }
 
 #[derive(Debug, Serialize)]
@@ -248,6 +278,9 @@ struct Report {
     seed: u64,
     scenario: Scenario,
     latency_ms: f64,
+    /// The controller configuration's source and its `gains.cnn_target`.
+    config: String,
+    cnn_target: String,
     methods: std::collections::BTreeMap<&'static str, MethodReport>,
 }
 
@@ -285,6 +318,14 @@ struct Loop {
 }
 
 impl Loop {
+    /// A `--record` capture of `world` now, rendered apart from the frames the method sees.
+    fn capture(&mut self, world: &World, stored: &StoredImage) -> Capture {
+        let mut frame = vec![0; self.frame.len()];
+        self.camera
+            .render(world.contact(), world.pads(), self.frame_seq, &mut frame);
+        Capture::of_world(world, stored.store(&self.camera, &mut frame))
+    }
+
     fn render(&mut self, world: &World) {
         self.camera.render(
             world.contact(),
@@ -461,6 +502,16 @@ fn planar_distance(a: &Planar, b: &Planar) -> (f64, f64) {
     )
 }
 
+/// `b`'s offset in `a`'s frame: `[dx mm, dy mm, drz deg]`.
+fn planar_offset(a: &Planar, b: &Planar) -> [f64; 3] {
+    let d = a.inverse() * b;
+    [
+        d.translation.vector.x * 1e3,
+        d.translation.vector.y * 1e3,
+        d.rotation.angle().to_degrees(),
+    ]
+}
+
 /// Each pad's pose on the table and its patch's slip.
 fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
     core::array::from_fn(|i| {
@@ -476,12 +527,53 @@ fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
     })
 }
 
+/// Writes `--record`'s captures of `episodes` (taken out of them) into `dir`, one data-set
+/// episode per servo episode.
+fn write_record(
+    dir: &std::path::Path,
+    args: &Args,
+    episodes: &mut [Episode],
+) -> anyhow::Result<()> {
+    let mut w = DatasetWriter::create(dir, STORED_SIDE_PX)?;
+    for (i, e) in episodes.iter_mut().enumerate() {
+        let captures = std::mem::take(&mut e.captures);
+        w.write_episode(
+            &sim_hal::collect::Episode {
+                index: i,
+                captures,
+                returned_max_height_m: 0.0,
+                simulated_s: WINDOW_S,
+            },
+            usize::MAX,
+        )?;
+    }
+    let camera = CameraParams::default();
+    let mask = StoredImage::new(&Camera::new(camera.clone())?, STORED_SIDE_PX);
+    let record_at = RECORD_AT_S.map(|t| format!("{t}")).join(",");
+    let meta = format!(
+        "\"source\":\"vservo bench servo --record: per episode the flat target capture, then the closed loop's state at record_at_s of the servo run\",\"seed\":{},\"scenario\":\"{:?}\",\"record_at_s\":[{record_at}]",
+        args.seed, args.scenario
+    );
+    let pairs = w.finish(&camera, mask.mask_small(), &meta)?;
+    eprintln!("bench servo: recorded {pairs} pairs into {}", dir.display());
+    Ok(())
+}
+
+/// Each pad's [`planar_offset`] from its pose at the target.
+fn offsets(
+    at_target: &[(Planar, Planar); NUM_ARMS],
+    now: &[(Planar, Planar); NUM_ARMS],
+) -> [[f64; 3]; NUM_ARMS] {
+    core::array::from_fn(|i| planar_offset(&at_target[i].0, &now[i].0))
+}
+
 fn episode(
     config: &Config,
     scenario: Scenario,
     seed: u64,
     perceiver: Perceiver,
     inference_ns: &mut Vec<u64>,
+    record: bool,
 ) -> anyhow::Result<Episode> {
     let params = config.params();
     let world = World::new(WorldConfig {
@@ -537,6 +629,13 @@ fn episode(
     let at_target = pads_and_slips(world);
     r.hook.render(r.cell.cell.bus().world());
     r.hook.target_frame.copy_from_slice(&r.hook.frame);
+    let stored = record.then(|| StoredImage::new(&r.hook.camera, STORED_SIDE_PX));
+    let mut captures = Vec::new();
+    if let Some(st) = &stored {
+        let mut frame = r.hook.target_frame.clone();
+        let image = st.store(&r.hook.camera, &mut frame);
+        captures.push(Capture::of_world(r.cell.cell.bus().world(), image));
+    }
     if let Perceiver::Model(m) = &mut r.hook.perceiver {
         m.set_target(&Frame::new(640, 480, &r.hook.target_frame))?;
     }
@@ -567,6 +666,7 @@ fn episode(
     let world = r.cell.cell.bus().world();
     let (initial_mm, initial_deg) = errors(world, &target);
     let initial_height_mm = world.contact().max_height_m() * 1e3;
+    let initial_offset = offsets(&at_target, &pads_and_slips(world));
 
     // Servo.
     r.hook.perceive = true;
@@ -584,7 +684,18 @@ fn episode(
     let mut converged_at = None;
     let mut k = 0;
     let mut digest = perception::model::Fnv::new();
-    while k < steps {
+    let mut record_at = RECORD_AT_S.iter().peekable();
+    loop {
+        if let Some(st) = &stored
+            && record_at
+                .next_if(|t| k as f64 * period_s >= **t - 1e-9)
+                .is_some()
+        {
+            captures.push(r.hook.capture(r.cell.cell.bus().world(), st));
+        }
+        if k >= steps {
+            break;
+        }
         run_cycles(&mut r, check_every);
         k += check_every;
         for a in ArmId::ALL {
@@ -611,6 +722,7 @@ fn episode(
     }
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
+    let final_offset = offsets(&at_target, &pads_and_slips(world));
     let mut slip_shift = ([0.0; 2], [0.0; 2]);
     let mut fabric_error = ([0.0; 2], [0.0; 2]);
     for (i, ((pad_t, slip_t), (pad_f, slip_f))) in
@@ -640,6 +752,8 @@ fn episode(
         initial_error_mm: initial_mm,
         initial_error_deg: initial_deg,
         initial_max_height_mm: initial_height_mm,
+        initial_offset,
+        final_offset,
         trajectory_fnv: format!("{:016x}", digest.finish()),
         converged: converged_at.is_some(),
         time_to_converge_s: converged_at,
@@ -656,6 +770,7 @@ fn episode(
             last.iter().sum::<f64>() / last.len().max(1) as f64
         },
         ssd: std::mem::take(&mut r.hook.ssd),
+        captures,
     })
 }
 
@@ -793,7 +908,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes: 0; expected at least 1");
     }
-    let config = Config::parse(CONTROLLER_CONFIG, "config/sim.toml (embedded)")?;
+    let config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("--config: reading {}", path.display()))?;
+            Config::parse(&text, &path.display().to_string())?
+        }
+        None => Config::parse(CONTROLLER_CONFIG, "config/sim.toml (embedded)")?,
+    };
     let mut methods = Vec::new();
     for m in &args.methods {
         methods.push(match m.as_str() {
@@ -808,6 +930,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         scenario: args.scenario,
         latency_ms: LATENCY_NS as f64 / 1e6,
+        config: args
+            .config
+            .as_ref()
+            .map_or("config/sim.toml (embedded)".into(), |p| {
+                p.display().to_string()
+            }),
+        cnn_target: format!("{:?}", config.params().cnn_target).to_lowercase(),
         methods: Default::default(),
     };
     for method in methods {
@@ -856,7 +985,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                                 None => Perceiver::Oracle,
                             };
                             let mut ns = Vec::new();
-                            let e = episode(&config, args.scenario, seed, perceiver, &mut ns)?;
+                            let record = args.record.is_some() && dir.is_some();
+                            let e =
+                                episode(&config, args.scenario, seed, perceiver, &mut ns, record)?;
                             Ok((e, ns))
                         };
                         match run() {
@@ -895,6 +1026,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             method.name(),
             started.elapsed().as_secs_f64()
         );
+        if let Some(root) = &args.record
+            && dir.is_some()
+        {
+            write_record(&root.join(method.name()), &args, &mut episodes)?;
+        }
         report
             .methods
             .insert(method.name(), summarise(episodes, inference_ns));
