@@ -1,24 +1,19 @@
 //! What `vservo bench servo` reports beside the pose criterion: the fabric's slip under the pads
 //! and the final image's distance from the target image, checked on one oracle episode.
 
-use std::process::Command;
+mod common;
 
 #[test]
 fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
     let dir = std::env::temp_dir().join(format!("vservo_report_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("r.json");
-    let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .args(["bench", "servo", "--episodes", "1", "--methods", "oracle"])
-        // Episode seed 7 000 021 (random scenario): pad A is turned 3.7 deg on the way out, past
-        // the torque its patch holds, and the patch slips about 1 deg.
-        .args(["--seed", "7", "--json"])
-        .arg(&out)
-        .status()
-        .expect("vservo runs");
-    assert!(status.success(), "vservo bench servo failed: {status}");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).expect("valid json");
+    // Episode seed 7 000 021 (random scenario): pad A is turned 3.7 deg on the way out, past the
+    // torque its patch holds, and the patch slips about 1 deg.
+    let v = common::bench_servo(
+        &["--episodes", "1", "--methods", "oracle", "--seed", "7"],
+        &out,
+    );
     std::fs::remove_dir_all(&dir).unwrap();
     let m = &v["methods"]["oracle"];
     let e = &m["episodes"][0];
@@ -73,24 +68,20 @@ fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("r.json");
     let rec = dir.join("rec");
-    let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .args([
-            "bench",
-            "servo",
+    let rec_arg = rec.to_str().expect("a UTF-8 temp path");
+    let report = common::bench_servo(
+        &[
             "--episodes",
             "1",
             "--methods",
             "cnn,oracle",
-        ])
-        .args(["--seed", "3", "--json"])
-        .arg(&out)
-        .arg("--record")
-        .arg(&rec)
-        .status()
-        .expect("vservo runs");
-    assert!(status.success(), "vservo bench servo failed: {status}");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).expect("valid json");
+            "--seed",
+            "3",
+            "--record",
+            rec_arg,
+        ],
+        &out,
+    );
     let labels: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rec.join("cnn/labels.json")).unwrap())
             .expect("valid labels.json");

@@ -5,28 +5,21 @@
 //! run. Each episode carries a digest of every joint position of both arms, every 10 ms of
 //! the servo phase.
 
-use std::process::Command;
+mod common;
 
 fn episode_json(seed: u64, out: &std::path::Path) -> serde_json::Value {
-    let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .args([
-            "bench",
-            "servo",
-            "--episodes",
-            "1",
-            "--methods",
-            "oracle",
-            "--scenario",
-            "diagonal-wrinkle",
-        ])
-        .args(["--seed", &seed.to_string(), "--json"])
-        .arg(out)
-        .status()
-        .expect("vservo runs");
-    assert!(status.success(), "vservo bench servo failed: {status}");
-    let text = std::fs::read_to_string(out).expect("json written");
-    let v: serde_json::Value = serde_json::from_str(&text).expect("valid json");
-    v["methods"]["oracle"]["episodes"][0].clone()
+    let seed = seed.to_string();
+    let args = [
+        "--episodes",
+        "1",
+        "--methods",
+        "oracle",
+        "--scenario",
+        "diagonal-wrinkle",
+        "--seed",
+        &seed,
+    ];
+    common::bench_servo(&args, out)["methods"]["oracle"]["episodes"][0].clone()
 }
 
 #[test]

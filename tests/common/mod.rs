@@ -5,7 +5,7 @@
 pub mod cell;
 
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -26,6 +26,23 @@ pub fn bin(name: &str) -> PathBuf {
         path.display()
     );
     path
+}
+
+/// Runs `vservo bench servo ARGS --json OUT` and returns the report it wrote.
+pub fn bench_servo(args: &[&str], out: &Path) -> serde_json::Value {
+    let status = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(["bench", "servo"])
+        .args(args)
+        .arg("--json")
+        .arg(out)
+        .status()
+        .expect("vservo runs");
+    assert!(
+        status.success(),
+        "vservo bench servo {args:?} failed: {status}"
+    );
+    let text = std::fs::read_to_string(out).unwrap_or_else(|e| panic!("{}: {e}", out.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", out.display()))
 }
 
 /// An iceoryx2 prefix no other test (or run) shares.
