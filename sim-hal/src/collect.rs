@@ -644,7 +644,6 @@ pub fn collect(
         });
     }
     let probe = Collector::new(cfg.clone())?;
-    let side = cfg.image_side_px;
     if !(cfg.fine_half_width_m >= 0.0 && cfg.fine_half_width_m <= TASK_HALF_WIDTH_M) {
         return Err(CollectError::Config {
             field: "fine_half_width_m",
@@ -669,7 +668,7 @@ pub fn collect(
     let episodes = cfg.pairs.div_ceil(cfg.moves_per_press + cfg.fine_moves);
     let threads = cfg.threads.clamp(1, episodes.max(1));
 
-    let mut writer = DatasetWriter::create(out_dir, side)?;
+    let mut writer = DatasetWriter::create(out_dir, &probe.stored)?;
     let mut worst_return = 0.0f64;
     let mut simulated_s = 0.0;
     let mut next = 0usize;
@@ -741,7 +740,7 @@ pub fn collect(
     json_f64(&mut meta, PAD_B_REF_CELL_M[1]);
     meta.push_str("],\"simulated_s\":");
     json_f64(&mut meta, simulated_s);
-    let written = writer.finish(&cfg.camera, probe.roi_mask_small(), &meta)?;
+    let written = writer.finish(&cfg.camera, &meta)?;
 
     write_gallery(cfg, &out_dir.join("gallery"))?;
     Ok(Summary {
@@ -761,6 +760,9 @@ pub fn collect(
 pub struct DatasetWriter {
     dir: PathBuf,
     side: usize,
+    mask_small: Vec<u8>,
+    target_path: PathBuf,
+    current_path: PathBuf,
     target: std::io::BufWriter<std::fs::File>,
     current: std::io::BufWriter<std::fs::File>,
     pairs_json: String,
@@ -770,23 +772,27 @@ pub struct DatasetWriter {
 }
 
 impl DatasetWriter {
-    /// Creates `dir` (and its parents) and the image files in it, for images of `side` x `side`.
+    /// Creates `dir` (and its parents) and the image files in it, for images made by `stored`
+    /// (its side and ROI mask).
     ///
     /// # Errors
     /// When the folder or a file cannot be created.
-    pub fn create(dir: &Path, side: usize) -> Result<Self, CollectError> {
+    pub fn create(dir: &Path, stored: &StoredImage) -> Result<Self, CollectError> {
         std::fs::create_dir_all(dir).map_err(io_error(dir))?;
-        let create = |name: &str| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
-            let p = dir.join(name);
+        let create = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
             Ok(std::io::BufWriter::new(
-                std::fs::File::create(&p).map_err(io_error(&p))?,
+                std::fs::File::create(p).map_err(io_error(p))?,
             ))
         };
+        let (target_path, current_path) = (dir.join("target.u8"), dir.join("current.u8"));
         Ok(Self {
             dir: dir.to_path_buf(),
-            side,
-            target: create("target.u8")?,
-            current: create("current.u8")?,
+            side: stored.side,
+            mask_small: stored.mask_small.clone(),
+            target: create(&target_path)?,
+            current: create(&current_path)?,
+            target_path,
+            current_path,
             pairs_json: String::new(),
             pairs: 0,
             episodes: 0,
@@ -829,9 +835,9 @@ impl DatasetWriter {
                     });
                 }
             }
-            let (tp, cp) = (self.dir.join("target.u8"), self.dir.join("current.u8"));
-            self.target.write_all(&tgt.image).map_err(io_error(&tp))?;
-            self.current.write_all(&cur.image).map_err(io_error(&cp))?;
+            let (tp, cp) = (&self.target_path, &self.current_path);
+            self.target.write_all(&tgt.image).map_err(io_error(tp))?;
+            self.current.write_all(&cur.image).map_err(io_error(cp))?;
             let label: [[f64; 6]; 2] = [0, 1].map(|i| {
                 kinematics::pose_delta(
                     &Pose::from_array(cur.pose[i]),
@@ -878,8 +884,8 @@ impl DatasetWriter {
         Ok(n)
     }
 
-    /// Flushes the images and writes `roi_mask.u8` (`mask_small`), `labels.json` and
-    /// `README.md`; returns the pairs written. `extra_meta` goes into `labels.json`'s `meta`
+    /// Flushes the images and writes `roi_mask.u8`, `labels.json` and `README.md`; returns the
+    /// pairs written. `extra_meta` goes into `labels.json`'s `meta`
     /// after the layout keys: JSON object members without the braces (empty for none).
     ///
     /// # Errors
@@ -887,14 +893,12 @@ impl DatasetWriter {
     pub fn finish(
         mut self,
         camera: &CameraParams,
-        mask_small: &[u8],
         extra_meta: &str,
     ) -> Result<usize, CollectError> {
-        let (tp, cp) = (self.dir.join("target.u8"), self.dir.join("current.u8"));
-        self.target.flush().map_err(io_error(&tp))?;
-        self.current.flush().map_err(io_error(&cp))?;
+        self.target.flush().map_err(io_error(&self.target_path))?;
+        self.current.flush().map_err(io_error(&self.current_path))?;
         let mask_path = self.dir.join("roi_mask.u8");
-        std::fs::write(&mask_path, mask_small).map_err(io_error(&mask_path))?;
+        std::fs::write(&mask_path, &self.mask_small).map_err(io_error(&mask_path))?;
         let side = self.side;
         let mut json = String::new();
         let _ = write!(

@@ -534,7 +534,9 @@ fn write_record(
     args: &Args,
     episodes: &mut [Episode],
 ) -> anyhow::Result<()> {
-    let mut w = DatasetWriter::create(dir, STORED_SIDE_PX)?;
+    let camera = CameraParams::default();
+    let stored = StoredImage::new(&Camera::new(camera.clone())?, STORED_SIDE_PX);
+    let mut w = DatasetWriter::create(dir, &stored)?;
     for (i, e) in episodes.iter_mut().enumerate() {
         let captures = std::mem::take(&mut e.captures);
         w.write_episode(
@@ -547,14 +549,12 @@ fn write_record(
             usize::MAX,
         )?;
     }
-    let camera = CameraParams::default();
-    let mask = StoredImage::new(&Camera::new(camera.clone())?, STORED_SIDE_PX);
     let record_at = RECORD_AT_S.map(|t| format!("{t}")).join(",");
     let meta = format!(
         "\"source\":\"vservo bench servo --record: per episode the flat target capture, then the closed loop's state at record_at_s of the servo run\",\"seed\":{},\"scenario\":\"{:?}\",\"record_at_s\":[{record_at}]",
         args.seed, args.scenario
     );
-    let pairs = w.finish(&camera, mask.mask_small(), &meta)?;
+    let pairs = w.finish(&camera, &meta)?;
     eprintln!("bench servo: recorded {pairs} pairs into {}", dir.display());
     Ok(())
 }
