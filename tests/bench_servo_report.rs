@@ -61,7 +61,8 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
 }
 
 /// `--record` writes the closed loop's own states as a training set: the flat target capture,
-/// then one capture per record time, chained as consecutive pairs whose poses are the world's.
+/// then one capture per record time, chained as consecutive pairs whose poses are the world's;
+/// `--frames` puts every frame's network output beside the truth into the report.
 #[test]
 fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
     let dir = std::env::temp_dir().join(format!("vservo_record_{}", std::process::id()));
@@ -79,6 +80,7 @@ fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
             "3",
             "--record",
             rec_arg,
+            "--frames",
         ],
         &out,
     );
@@ -151,6 +153,65 @@ fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
         assert!(
             (drz.abs().to_degrees() - want_deg).abs() < 1e-6,
             "arm {arm}: {drz} vs {want_deg}"
+        );
+    }
+
+    check_frames(e);
+    // The oracle has no network output to show.
+    assert!(report["methods"]["oracle"]["episodes"][0]["frames"].is_null());
+}
+
+/// `--frames` rows of a model-method episode: `[t s, arm, true dx mm, dy mm, drz deg, network
+/// dx mm, dy mm, drz deg]`, arm A then B per frame, one frame per SSD sample, and the same errors
+/// the episode's summary columns were computed from.
+fn check_frames(e: &serde_json::Value) {
+    let rows: Vec<Vec<f64>> = e["frames"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no frames in {e}"))
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        })
+        .collect();
+    assert_eq!(rows.len(), 2 * e["ssd"].as_array().unwrap().len());
+    let mut last_t = 0.0;
+    let (mut sum_mm, mut sum_deg) = (0.0, 0.0);
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r.len(), 8);
+        assert_eq!(r[1], (i % 2) as f64, "row {i}: arm");
+        assert!(r[0] >= last_t && r[0] < 7.0, "row {i}: t {}", r[0]);
+        last_t = r[0];
+        sum_mm += (r[5] - r[2]).hypot(r[6] - r[3]);
+        sum_deg += (r[7] - r[4]).abs();
+    }
+    let n = rows.len() as f64;
+    let want_mm = e["perception_error_mm"].as_f64().unwrap();
+    let want_deg = e["perception_error_deg"].as_f64().unwrap();
+    assert!(
+        (sum_mm / n - want_mm).abs() < 1e-9,
+        "{} vs {want_mm}",
+        sum_mm / n
+    );
+    assert!(
+        (sum_deg / n - want_deg).abs() < 1e-9,
+        "{} vs {want_deg}",
+        sum_deg / n
+    );
+    // The first frame is taken at the servo start, where the arms have not moved yet.
+    for arm in 0..2 {
+        let r = &rows[arm];
+        let mm = r[2].hypot(r[3]);
+        let want_mm = e["initial_error_mm"][arm].as_f64().unwrap();
+        let want_deg = e["initial_error_deg"][arm].as_f64().unwrap();
+        assert!((mm - want_mm).abs() < 0.05, "arm {arm}: {mm} vs {want_mm}");
+        assert!(
+            (r[4].abs() - want_deg).abs() < 0.05,
+            "arm {arm}: {} vs {want_deg}",
+            r[4]
         );
     }
 }

@@ -120,6 +120,10 @@ pub struct Args {
     /// [`RECORD_AT_S`], labelled with the true pose differences (DAgger-style data).
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
+    /// Also write, per model-method episode, every frame's network output beside the truth
+    /// (`frames` in the JSON): what a choice of the CNN law's target is judged on.
+    #[arg(long)]
+    pub frames: bool,
 }
 
 /// Servo times (s from the servo start) at which `--record` captures the closed loop's state:
@@ -226,6 +230,12 @@ struct Episode {
     final_ssd: f64,
     /// SSD between target and current image, one per frame from the servo start.
     ssd: Vec<f64>,
+    /// With `--frames`, for the model methods: per frame and arm, `[t s, arm (0 = A), true dx mm,
+    /// dy mm, drz deg, network dx mm, dy mm, drz deg]`, the flange's `r* - r` in the arm's base
+    /// frame; t is the capture time from the first camera tick of the servo run (within one
+    /// frame period of the servo command).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frames: Option<Vec<[f64; 8]>>,
     /// With `--record`: the target capture, then the captures at [`RECORD_AT_S`].
     #[serde(skip)]
     captures: Vec<Capture>,
@@ -314,6 +324,8 @@ struct Loop {
     perception_err_near: [f64; 3],
     /// Network minus truth per arm and frame (capture time; x m, y m, rz rad), arm A then B.
     signed_err: Vec<(u64, [f64; 3])>,
+    /// The truth of the same frames (x m, y m, rz rad).
+    truth: Vec<[f64; 3]>,
     error: Option<String>,
 }
 
@@ -386,6 +398,7 @@ impl CycleHook<Cell> for Loop {
                             let t = pose_delta(p, g);
                             self.signed_err
                                 .push((now_ns, [d[0] - t[0], d[1] - t[1], d[5] - t[5]]));
+                            self.truth.push([t[0], t[1], t[5]]);
                             let mm = (d[0] - t[0]).hypot(d[1] - t[1]) * 1e3;
                             let deg = (d[5] - t[5]).abs().to_degrees();
                             self.perception_err[0] += mm;
@@ -574,6 +587,7 @@ fn episode(
     perceiver: Perceiver,
     inference_ns: &mut Vec<u64>,
     record: bool,
+    frames: bool,
 ) -> anyhow::Result<Episode> {
     let params = config.params();
     let world = World::new(WorldConfig {
@@ -598,6 +612,7 @@ fn episode(
         perception_err: [0.0; 3],
         perception_err_near: [0.0; 3],
         signed_err: Vec::new(),
+        truth: Vec::new(),
         error: None,
     };
     let mut cell = HalCell::new(LockstepCell::new(world));
@@ -671,6 +686,7 @@ fn episode(
     // Servo.
     r.hook.perceive = true;
     r.hook.record_ssd = true;
+    let first_frame_ns = r.hook.next_frame_ns;
     let reply = r
         .controller
         .handle_command(&command(CommandKind::Servo, ServoLaw::Cnn, zero));
@@ -770,8 +786,31 @@ fn episode(
             last.iter().sum::<f64>() / last.len().max(1) as f64
         },
         ssd: std::mem::take(&mut r.hook.ssd),
+        frames: (frames && !r.hook.truth.is_empty())
+            .then(|| frame_rows(&r.hook.signed_err, &r.hook.truth, first_frame_ns)),
         captures,
     })
+}
+
+/// `--frames` rows from the per-frame errors and truths (arm A, arm B per frame).
+fn frame_rows(errs: &[(u64, [f64; 3])], truth: &[[f64; 3]], start_ns: u64) -> Vec<[f64; 8]> {
+    errs.iter()
+        .zip(truth)
+        .enumerate()
+        .map(|(i, ((t_ns, e), t))| {
+            let net = [t[0] + e[0], t[1] + e[1], t[2] + e[2]];
+            [
+                t_ns.saturating_sub(start_ns) as f64 * 1e-9,
+                (i % NUM_ARMS) as f64,
+                t[0] * 1e3,
+                t[1] * 1e3,
+                t[2].to_degrees(),
+                net[0] * 1e3,
+                net[1] * 1e3,
+                net[2].to_degrees(),
+            ]
+        })
+        .collect()
 }
 
 /// `[bias mm, bias deg, jitter mm, jitter deg]` of the worst arm over the frames captured in
@@ -986,8 +1025,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                             };
                             let mut ns = Vec::new();
                             let record = args.record.is_some() && dir.is_some();
-                            let e =
-                                episode(&config, args.scenario, seed, perceiver, &mut ns, record)?;
+                            let e = episode(
+                                &config,
+                                args.scenario,
+                                seed,
+                                perceiver,
+                                &mut ns,
+                                record,
+                                args.frames,
+                            )?;
                             Ok((e, ns))
                         };
                         match run() {
