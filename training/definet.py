@@ -65,14 +65,25 @@ def make_backbone(kind: str, width_div: int = 1, batch_norm: bool = True) -> tup
 
 
 class Encoder(nn.Module):
-    """image [B, 1, H, W] (normalised) -> pooled features [B, C]."""
+    """image [B, 1, H, W] (normalised) -> pooled features [B, C * grid * grid].
 
-    def __init__(self, backbone: nn.Sequential):
+    grid 1 is the paper's global average pooling. With grid g the feature map is average-pooled
+    into g x g cells and flattened (channel, then cell row, then cell column): still linear, so
+    subtracting the target's pooled features stays exact, and where in the image a feature fired
+    is kept (the two pads lie in different cells)."""
+
+    def __init__(self, backbone: nn.Sequential, grid: int = 1):
         super().__init__()
         self.backbone = backbone
+        self.grid = grid
 
     def forward(self, image):
-        return self.backbone(image).mean(dim=(2, 3))
+        f = self.backbone(image)
+        if self.grid == 1:
+            return f.mean(dim=(2, 3))
+        # A fixed kernel (the map side over the grid), so that the export is a plain AveragePool.
+        k = int(f.shape[-1]) // self.grid
+        return nn.functional.avg_pool2d(f, k).flatten(1)
 
 
 class Head(nn.Module):
@@ -99,10 +110,11 @@ class Head(nn.Module):
 
 
 class Definet(nn.Module):
-    def __init__(self, backbone: str = "small", width_div: int = 1, batch_norm: bool = True, use_ft: bool = True):
+    def __init__(self, backbone: str = "small", width_div: int = 1, batch_norm: bool = True, use_ft: bool = True, pool_grid: int = 1):
         super().__init__()
-        bb, feat = make_backbone(backbone, width_div, batch_norm)
-        self.encoder = Encoder(bb)
+        bb, channels = make_backbone(backbone, width_div, batch_norm)
+        self.encoder = Encoder(bb, pool_grid)
+        feat = channels * pool_grid * pool_grid
         self.head = Head(feat, use_ft)
         self.feat = feat
 
@@ -369,7 +381,7 @@ def train(args) -> None:
         print(f"training on all ordered pairs within episodes: {dt.n_pairs} (Algorithm 1 gives {len(tr)})", flush=True)
     spec["preprocess"] = preprocess_spec(d)
     spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
-    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft)
+    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft, args.pool_grid)
     if init is not None:
         net.load_state_dict(init["state_dict"])
         print(f"initialised from {args.init} (epoch {init.get('epoch', '?')}), its normalisation kept", flush=True)
@@ -514,7 +526,7 @@ def load_checkpoint(out: str):
     ck = torch.load(os.path.join(out, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["config"]
     use_ft = not cfg["no_ft"]
-    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft)
+    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft, cfg.get("pool_grid", 1))
     net.load_state_dict(ck["state_dict"])
     net.eval()
     return net, ck["spec"], cfg, use_ft
@@ -553,7 +565,7 @@ def export(out: str, sample=None) -> None:
     }
     common = dict(spec)
     common["feature_dim"] = net.feat
-    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"]}
+    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"], "pool_grid": cfg.get("pool_grid", 1)}
     common["uses_force_torque"] = use_ft
     common["graphs"] = {
         name: {"inputs": {n: list(a.shape) for n, a in zip(ins, args)}, "outputs": {outs[0]: [1, net.feat] if name == "encoder" else [1, 2, 6]}}
@@ -580,6 +592,24 @@ def export(out: str, sample=None) -> None:
     fixture.write(out, sample)
 
 
+def evaluate_cmd(args) -> None:
+    """Validation MAE of a trained model on the held-out episodes of other folders (split as `train`
+    splits them), overall and on the pairs near the target, where the servo loop settles."""
+    torch.set_num_threads(args.threads)
+    net, spec, _, use_ft = load_checkpoint(args.model)
+    d = ds.load_many(args.data)
+    _, va = split_by_episode(d, args.val_frac, args.seed)
+    if args.all:
+        va = np.arange(d.n_pairs)
+    _, _, err = evaluate(net, d, va, spec, use_ft)
+    out = {"model": os.path.abspath(args.model), "data": [os.path.abspath(x) for x in args.data], "pairs": int(len(va)), "val_mae": per_axis_mae(err)}
+    lab = d.delta[va]
+    near = (np.abs(lab[:, :, :2]).max(axis=(1, 2)) <= args.near_mm * 1e-3) & (np.abs(np.degrees(lab[:, :, 5])).max(axis=1) <= args.near_deg)
+    if near.any():
+        out["near"] = {"within_mm": args.near_mm, "within_deg": args.near_deg, "pairs": int(near.sum()), "val_mae": per_axis_mae(err[near])}
+    print(json.dumps(out, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description="Multimodal DEFINET: train and export")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -590,6 +620,7 @@ def main() -> None:
     t.add_argument("--width-div", type=int, default=1, help="divide every conv width by this (vgg16 at /4: 4)")
     t.add_argument("--no-bn", action="store_true", help="plain VGG convs without batch norm (as in the paper)")
     t.add_argument("--no-ft", action="store_true", help="ablation: no force/torque input")
+    t.add_argument("--pool-grid", type=int, default=1, help="average-pool the feature map into N x N cells and flatten (1: the paper's global average pooling)")
     t.add_argument("--epochs", type=int, default=30)
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=1.0, help="Adadelta learning rate")
@@ -609,6 +640,16 @@ def main() -> None:
     e = sub.add_parser("export")
     e.add_argument("--out", required=True)
     e.set_defaults(func=lambda a: export(a.out))
+    v = sub.add_parser("eval", help="a model's MAE on the held-out episodes of --data (overall and near the target)")
+    v.add_argument("--model", required=True)
+    v.add_argument("--data", required=True, nargs="+")
+    v.add_argument("--val-frac", type=float, default=0.15)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--all", action="store_true", help="every pair of --data, not only the held-out episodes")
+    v.add_argument("--near-mm", type=float, default=1.0)
+    v.add_argument("--near-deg", type=float, default=1.0)
+    v.add_argument("--threads", type=int, default=2)
+    v.set_defaults(func=evaluate_cmd)
     a = ap.parse_args()
     a.func(a)
 

@@ -15,6 +15,8 @@ def command_flags(c: dict) -> str:
     out = []
     if c.get("no_ft"):
         out.append("--no-ft")
+    if c.get("pool_grid", 1) != 1:
+        out.append(f"--pool-grid {c['pool_grid']}")
     if c.get("init"):
         out.append(f"--init {c['init']}")
     out.append(f"--epochs {c['epochs']}")
@@ -51,6 +53,8 @@ def main(model_dir: str, about: str) -> None:
     )
     flags = command_flags(c)
     ft = "yes" if m["uses_force_torque"] else "no (the paper's ablation)"
+    g = c.get("pool_grid", 1)
+    pooling = "global average pooling (the paper's)" if g == 1 else f"average pooling into {g} x {g} cells, flattened"
     table = "\n".join(rows)
     augment = f"; F/T noise augmentation sigma {m['augmentation']['ft_noise_sigma']}" if m.get("augmentation", {}).get("ft_noise_sigma") else ""
     base = ""
@@ -66,8 +70,8 @@ def main(model_dir: str, about: str) -> None:
 
 {about}
 
-- Backbone `{c['backbone']}` (width divisor {c['width_div']}, batch norm {not c['no_bn']}), force/torque input
-  {ft}; 128x128 grayscale input.
+- Backbone `{c['backbone']}` (width divisor {c['width_div']}, batch norm {not c['no_bn']}); the
+  feature-map difference by {pooling}; force/torque input {ft}; 128x128 grayscale input.
 - Data: {d['pairs']} pairs, {d['split']}: {d['train_pairs']} training pairs
   ({d.get('train_samples_per_epoch')} samples per epoch: {d.get('train_sampling', '')}), {d['val_pairs']} validation pairs.
   Made by `{m['dataset'].get('collect_command', '')}`.
