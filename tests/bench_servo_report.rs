@@ -107,19 +107,7 @@ fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
     assert_eq!(target.len(), pairs.len() * n);
     assert_eq!(current.len(), pairs.len() * n);
     assert_eq!(mask.len(), n);
-    let rows = |p: &serde_json::Value, k: &str| -> Vec<Vec<f64>> {
-        p[k].as_array()
-            .unwrap()
-            .iter()
-            .map(|r| {
-                r.as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|x| x.as_f64().unwrap())
-                    .collect()
-            })
-            .collect()
-    };
+    let rows = |p: &serde_json::Value, k: &str| number_rows(&p[k], k);
     for j in 1..pairs.len() {
         // Capture j is pair j-1's target and pair j's current, images and poses alike.
         assert_eq!(
@@ -165,18 +153,7 @@ fn record_writes_the_closed_loops_states_as_a_chained_data_set() {
 /// dx mm, dy mm, drz deg]`, arm A then B per frame, one frame per SSD sample, and the same errors
 /// the episode's summary columns were computed from.
 fn check_frames(e: &serde_json::Value) {
-    let rows: Vec<Vec<f64>> = e["frames"]
-        .as_array()
-        .unwrap_or_else(|| panic!("no frames in {e}"))
-        .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect();
+    let rows = number_rows(&e["frames"], "frames");
     assert_eq!(rows.len(), 2 * e["ssd"].as_array().unwrap().len());
     let mut last_t = 0.0;
     let (mut sum_mm, mut sum_deg) = (0.0, 0.0);
@@ -214,4 +191,22 @@ fn check_frames(e: &serde_json::Value) {
             r[4]
         );
     }
+}
+
+/// A JSON array of arrays of numbers, as rows.
+fn number_rows(v: &serde_json::Value, what: &str) -> Vec<Vec<f64>> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("{what}: not an array in {v}"))
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap_or_else(|| panic!("{what}: a row is not an array: {r}"))
+                .iter()
+                .map(|x| {
+                    x.as_f64()
+                        .unwrap_or_else(|| panic!("{what}: {x} is not a number"))
+                })
+                .collect()
+        })
+        .collect()
 }
