@@ -1,7 +1,8 @@
 """Multimodal DEFINET for a dual manipulator (Tokuda et al., sections III-B and III-D), in PyTorch.
 
 Two weight-shared image branches (a VGG backbone) see the ROI-applied current and target images; their
-feature maps are subtracted and globally average-pooled; the current poses of both arms and their
+feature maps are subtracted and globally average-pooled (or, with --pool-grid N, average-pooled into
+N x N cells and flattened, as the shipped models are); the current poses of both arms and their
 force/torque readings each go through an FC-64 layer; the concatenation goes through two FC-256 layers
 and two FC-6 heads, one per arm, which predict r* - r.
 
