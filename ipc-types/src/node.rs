@@ -11,6 +11,7 @@
 use crate::services::{PubSubSpec, ReqResSpec, SCHEMA_ATTRIBUTE};
 use crate::{FrameHeader, SCHEMA_VERSION};
 use core::fmt;
+use core::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::{publish_subscribe, request_response};
@@ -102,6 +103,26 @@ pub fn config(prefix: Option<&str>) -> Result<Config, OpenError> {
     Ok(config)
 }
 
+/// Set by SIGINT or SIGTERM once [`install_stop_handlers`] has run.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Installs the SIGINT and SIGTERM handlers of a vservo process and returns the flag they set:
+/// the process's cue to leave its loop, let its ports go and exit (iceoryx2's own signal
+/// handling is off in [`create_node`]). Calling it again installs the same handlers.
+pub fn install_stop_handlers() -> &'static AtomicBool {
+    let handler: extern "C" fn(libc::c_int) = on_stop_signal;
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+    }
+    &STOP
+}
+
 /// Creates a node named `name` in the process group of `config`, after removing the resources
 /// of dead nodes (a peer killed with SIGKILL leaves its ports behind until someone does).
 ///
@@ -115,7 +136,7 @@ pub fn create_node(name: &str, config: &Config) -> Result<Node<Svc>, OpenError> 
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)
-        // The processes install their own SIGINT/SIGTERM handling.
+        // The processes install their own SIGINT/SIGTERM handling (`install_stop_handlers`).
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Svc>()
         .map_err(|e| iceoryx_err("<node>", "node creation")(&e))?;

@@ -14,7 +14,7 @@ use perception::model::{Definet, LoadOptions};
 use perception::preprocess::Frame;
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Parser)]
@@ -94,12 +94,6 @@ fn load_target(path: &std::path::Path) -> anyhow::Result<(usize, usize, Vec<u8>)
     Ok((w, h, bytes[8..].to_vec()))
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
 /// Robot state older than this means the controller is gone.
 const CONTROLLER_STALE: Duration = Duration::from_millis(100);
 /// States kept to match frames against: 250 ms at 1 kHz.
@@ -123,12 +117,7 @@ fn state_at(history: &VecDeque<RobotState>, stamp_ns: u64) -> Option<&RobotState
 }
 
 fn run(args: RunArgs) -> anyhow::Result<()> {
-    let handler: extern "C" fn(libc::c_int) = on_signal;
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
-    }
+    let stop = ipc_types::node::install_stop_handlers();
     let mut model = match &args.model {
         Some(dir) => {
             let options = LoadOptions {
@@ -173,7 +162,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut seq = 0u64;
     let (mut rejected_frames, mut unused_frames, mut invalid) = (0u64, 0u64, 0u64);
 
-    while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
+    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
         let received = ipc.drain_states(|s| {
             if history.len() == HISTORY {
                 history.pop_front();

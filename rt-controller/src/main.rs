@@ -18,7 +18,6 @@ use rt_controller::hal_io::HalCell;
 use rt_controller::ipc_thread::ThreadedIpc;
 use rt_controller::runner::{self, MonotonicClock, NoHook, RunLimits, Runner};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[derive(Debug, Parser)]
@@ -38,21 +37,6 @@ struct Args {
     prefix: Option<String>,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-fn install_signal_handlers() {
-    let handler: extern "C" fn(libc::c_int) = on_signal;
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
-    }
-}
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     if let Some(d) = args.duration
@@ -63,7 +47,7 @@ fn main() -> anyhow::Result<()> {
     // Everything is checked before any port opens or any drive is enabled.
     let config = Config::load(&args.config)?;
     let params = config.params();
-    install_signal_handlers();
+    let stop = ipc_types::node::install_stop_handlers();
 
     // The endpoint lives on a helper thread: iceoryx2 0.10 allocates per loaned sample, and
     // the hard loop only touches wait-free mailboxes (rt_controller::ipc_thread).
@@ -122,7 +106,7 @@ fn main() -> anyhow::Result<()> {
     let mut cell = HalCell::new(bus);
     cell.set_ft_bias(&params.ft_bias);
     let mut runner = Runner::new(Controller::new(params), MonotonicClock, cell, ipc, NoHook);
-    runner.run(&limits, &STOP);
+    runner.run(&limits, stop);
 
     let summary = runner.summary();
     eprint!("rt-controller: {}", summary.to_text());

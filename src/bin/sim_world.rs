@@ -55,13 +55,8 @@ struct Args {
 /// Skipped periods simulated at the next tick, at most.
 const MAX_CATCH_UP: u64 = 10;
 
-static STOP: AtomicBool = AtomicBool::new(false);
 /// Fault injection: while set, the camera repeats its last frame, header and all.
 static FROZEN: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
 
 extern "C" fn on_freeze(_: libc::c_int) {
     FROZEN.fetch_xor(true, Ordering::SeqCst);
@@ -93,12 +88,10 @@ fn main() -> anyhow::Result<()> {
     if !(125..=4000).contains(&args.rate_hz) {
         bail!("--rate-hz: {} is outside 125..=4000 Hz", args.rate_hz);
     }
-    let handler: extern "C" fn(libc::c_int) = on_signal;
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    let stop = ipc_types::node::install_stop_handlers();
+    let freeze: extern "C" fn(libc::c_int) = on_freeze;
+    // SAFETY: the handler only flips an atomic, which is async-signal-safe.
     unsafe {
-        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
-        let freeze: extern "C" fn(libc::c_int) = on_freeze;
         libc::signal(libc::SIGUSR1, freeze as libc::sighandler_t);
     }
 
@@ -168,7 +161,7 @@ fn main() -> anyhow::Result<()> {
         args.rate_hz, args.seed
     );
 
-    while !STOP.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
+    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
         let tick = pacer.wait();
         let outputs = node::newest(&outputs_rx, 4)?;
         // The plant does not pause while its simulator is descheduled: periods the pacer had
