@@ -515,8 +515,12 @@ impl Controller {
             }
         }
         let mask = c.axes_mask & self.p.axes_mask;
+        let boxed = !self.is_disabled(safety::TARGET_CLAMPED);
         for (a, r) in at_image.iter().enumerate() {
-            self.laws.cnn.on_correction(a, r, &c.delta[a], mask);
+            let shape = boxed.then(|| self.shape(a));
+            self.laws
+                .cnn
+                .on_correction(a, r, &c.delta[a], mask, shape.as_ref());
         }
         self.correction_image_ns = Some(c.image_stamp_ns);
         self.correction_seq = c.seq;
@@ -734,7 +738,12 @@ impl Controller {
                 false,
             )
         } else {
-            shape.apply(&out.target)
+            let (t, clamped) = shape.apply(&out.target);
+            // The CNN law keeps its estimates inside the box already: report the clamp for as
+            // long as its newest estimate lies outside.
+            let estimate_clamped =
+                self.laws.active == ServoLaw::Cnn && self.laws.cnn.newest_clamped(a);
+            (t, clamped || estimate_clamped)
         };
         if clamped {
             *bits |= safety::TARGET_CLAMPED;

@@ -85,6 +85,8 @@ pub struct CnnLaw {
     first: [Option<PoseVec>; NUM_ARMS],
     offset_sum: [PoseVec; NUM_ARMS],
     count: [u32; NUM_ARMS],
+    /// Per arm: the newest estimate lay outside the task-space box and was clamped to it.
+    clamped: [bool; NUM_ARMS],
 }
 
 impl CnnLaw {
@@ -96,17 +98,25 @@ impl CnnLaw {
             first: [None; NUM_ARMS],
             offset_sum: [[0.0; POSE_DIM]; NUM_ARMS],
             count: [0; NUM_ARMS],
+            clamped: [false; NUM_ARMS],
         }
     }
 
-    /// Applies a correction: `r* = r(t_image) + delta` on the components in `axes_mask`;
-    /// the others keep the pose at the image time (the controller holds them anyway).
+    /// Applies a correction: the estimate `r(t_image) + delta` on the components in
+    /// `axes_mask` (the others keep the pose at the image time), shaped by `shape` as the
+    /// controller will track it (held axes to the reference, clamped into the task-space box)
+    /// before it is kept. The target lies in the box, so an estimate outside it is wrong by at
+    /// least its distance to the box; clamped first, one wild correction moves the
+    /// [`CnnTarget::Mean`] target by at most the box's width over the count instead of
+    /// poisoning it for the rest of the run. `None` keeps the estimate raw (the box stage
+    /// switched off).
     pub fn on_correction(
         &mut self,
         arm: usize,
         pose_at_image: &PoseVec,
         delta: &[f64; POSE_DIM],
         axes_mask: u8,
+        shape: Option<&TargetShape>,
     ) {
         let mut d = [0.0; POSE_DIM];
         for k in 0..POSE_DIM {
@@ -117,7 +127,9 @@ impl CnnLaw {
         if arm >= NUM_ARMS {
             return;
         }
-        let estimate = coord_add(pose_at_image, &d);
+        let raw = coord_add(pose_at_image, &d);
+        let (estimate, clamped) = shape.map_or((raw, false), |s| s.apply(&raw));
+        self.clamped[arm] = clamped;
         self.targets[arm] = Some(match self.mode {
             CnnTarget::Latest => estimate,
             CnnTarget::Mean => {
@@ -137,6 +149,11 @@ impl CnnLaw {
     /// The current target of `arm`, if a correction set one.
     pub fn target(&self, arm: usize) -> Option<PoseVec> {
         self.targets.get(arm).copied().flatten()
+    }
+
+    /// Whether the newest estimate of `arm` lay outside the task-space box.
+    pub fn newest_clamped(&self, arm: usize) -> bool {
+        self.clamped.get(arm).copied().unwrap_or(false)
     }
 }
 
@@ -489,7 +506,13 @@ mod tests {
         let v = view([0.001, 0.0, 0.2, PI, 0.0, -PI], axis::PAPER, [0.005; 6]);
         assert_eq!(law.update(0, &v).target, v.pose, "no correction: stay");
         let then = [0.0, 0.0, 0.2, PI, 0.0, -PI];
-        law.on_correction(0, &then, &[0.002, -0.001, 0.5, 0.1, 0.1, 0.01], axis::PAPER);
+        law.on_correction(
+            0,
+            &then,
+            &[0.002, -0.001, 0.5, 0.1, 0.1, 0.01],
+            axis::PAPER,
+            None,
+        );
         let out = law.update(0, &v);
         let d = coord_delta(&then, &out.target);
         assert!((d[0] - 0.002).abs() < 1e-15 && (d[1] + 0.001).abs() < 1e-15);
@@ -510,8 +533,8 @@ mod tests {
         // Three estimates of one target: rz 0.002 rad either side of +-pi, and x 1, 2, 6 mm.
         let at = [0.0, 0.0, 0.2, PI, 0.0, PI - 0.001];
         for (dx, drz) in [(0.001, 0.0), (0.002, 0.002), (0.006, 0.004)] {
-            latest.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER);
-            mean.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER);
+            latest.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER, None);
+            mean.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, drz], axis::PAPER, None);
         }
         let l = latest.update(0, &v).target;
         assert!(
@@ -527,9 +550,37 @@ mod tests {
         assert_eq!(mean.update(1, &v).target, v.pose, "arm B had no correction");
         mean.reset();
         assert_eq!(mean.update(0, &v).target, v.pose, "a new run starts afresh");
-        mean.on_correction(0, &at, &[0.004, 0.0, 0.0, 0.0, 0.0, 0.0], axis::PAPER);
+        mean.on_correction(0, &at, &[0.004, 0.0, 0.0, 0.0, 0.0, 0.0], axis::PAPER, None);
         let m = mean.update(0, &v).target;
         assert!((m[0] - 0.004).abs() < 1e-15, "{m:?}");
+    }
+
+    #[test]
+    fn cnn_estimates_are_clamped_into_the_box_before_they_are_averaged() {
+        let v = view([0.0, 0.0, 0.2, PI, 0.0, -PI], axis::PAPER, [0.005; 6]);
+        let at = v.shape.reference;
+        let run = |shape: Option<&TargetShape>| {
+            let mut mean = CnnLaw::new(1.0, CnnTarget::Mean);
+            let mut clamped = Vec::new();
+            // A broken frame among good ones: 1 m away in x.
+            for dx in [0.001, 0.002, 1.0, 0.003] {
+                mean.on_correction(0, &at, &[dx, 0.0, 0.0, 0.0, 0.0, 0.0], axis::PAPER, shape);
+                clamped.push(mean.newest_clamped(0));
+            }
+            (mean.update(0, &v).target[0], clamped)
+        };
+        let (x, clamped) = run(Some(&v.shape));
+        assert!(
+            (x - 0.00275).abs() < 1e-15,
+            "mean of 1, 2, 5 (the box edge), 3 mm: {x}"
+        );
+        assert_eq!(clamped, [false, false, true, false]);
+        let (x, clamped) = run(None);
+        assert!(
+            (x - 0.2515).abs() < 1e-12,
+            "unshaped, the wild one dominates: {x}"
+        );
+        assert_eq!(clamped, [false; 4]);
     }
 
     #[test]

@@ -225,6 +225,40 @@ fn safety_correction_outside_the_box_is_clamped() {
     );
 }
 
+/// The mean target (shipped `gains.cnn_target`) after one correction 1 m and 90 deg away among
+/// perfect ones: the final pose error of arm 0, mm and deg.
+fn one_wild_correction(disabled: u32) -> (f64, f64) {
+    let goal = mm_deg(2.0, 1.0, 1.0);
+    let mut r = runner(default_params(), [Z, Z], [goal, goal]);
+    r.controller.disabled_stages = disabled;
+    arm_and_servo(&mut r, ServoLaw::Cnn, None);
+    let mut w = Watch::new();
+    run_cycles(&mut r, 500, |r| w.see(r));
+    r.hook.override_delta = Some([[1.0, 0.0, 0.0, 0.0, 0.0, PI / 2.0]; NUM_ARMS]);
+    run_cycles(&mut r, 6_000, |r| w.see(r));
+    w.assert_within_limits();
+    if disabled == 0 {
+        assert!(
+            w.bits & safety::TARGET_CLAMPED != 0,
+            "the clamp is reported"
+        );
+    }
+    pose_err(&r, 0)
+}
+
+#[test]
+fn safety_one_wild_correction_does_not_poison_the_mean_target() {
+    // About 400 corrections: clamped to the box edge first, the wild one shifts the mean by
+    // (5 mm - 2 mm) / 400; unclamped, by 1 m / 400.
+    let (mm, deg) = one_wild_correction(0);
+    assert!(mm < 0.05 && deg < 0.05, "{mm} mm, {deg} deg from the goal");
+    let (mm, _) = one_wild_correction(safety::TARGET_CLAMPED);
+    assert!(
+        mm > 1.0,
+        "without the stage the mean keeps the wild estimate: {mm} mm"
+    );
+}
+
 fn slow_params() -> Params {
     params_with(|t| {
         t.replace(
