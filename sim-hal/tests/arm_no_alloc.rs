@@ -2,11 +2,11 @@
 //! around many cycles of everything the controller calls each cycle (cell exchange, views,
 //! kinematics), with the lockstep world (spring and cloth fabric) on the other side of the bus.
 //!
-//! One test function only: the counter is global, and a second test running in parallel
-//! would add its own allocations.
+//! Only the measuring thread counts: the test harness's own thread allocates when it blocks on
+//! the test's result (std's channel context), at a moment that load decides.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::cell::Cell as StdCell;
 
 use hal::cell::{ArmId, Cell};
 use hal::kinematics::ArmModel;
@@ -17,21 +17,39 @@ use sim_hal::world::{World, WorldConfig};
 
 struct Counting;
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static COUNT_ON: StdCell<bool> = const { StdCell::new(false) };
+    static COUNT: StdCell<u64> = const { StdCell::new(0) };
+}
 
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
+fn note() {
+    // `try_with`: the allocator may run during thread teardown.
+    let _ = COUNT_ON.try_with(|on| {
+        if on.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+// SAFETY: forwards to the system allocator unchanged; the bookkeeping touches only
+// const-initialised thread-locals, which never allocate.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        note();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        note();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -72,13 +90,14 @@ fn count_cycles<B: CellBus>(mut cell: Cell<B>, warmup: u64, measured: u64) -> u6
     for k in 1..=warmup {
         sink += cycle(&mut cell, &model, k);
     }
-    let before = ALLOCS.load(Ordering::Relaxed);
+    COUNT.with(|c| c.set(0));
+    COUNT_ON.with(|on| on.set(true));
     for k in warmup + 1..=warmup + measured {
         sink += cycle(&mut cell, &model, k);
     }
-    let after = ALLOCS.load(Ordering::Relaxed);
+    COUNT_ON.with(|on| on.set(false));
     assert!(sink.is_finite());
-    after - before
+    COUNT.with(|c| c.get())
 }
 
 #[test]
