@@ -104,8 +104,8 @@ impl CnnLaw {
 
     /// Applies a correction: the estimate `r(t_image) + delta` on the components in
     /// `axes_mask` (the others keep the pose at the image time), shaped by `shape` as the
-    /// controller will track it (held axes to the reference, clamped into the task-space box)
-    /// before it is kept. The target lies in the box, so an estimate outside it is wrong by at
+    /// controller will track it (the held axes set to the reference, the rest clamped into the
+    /// task-space box) before it is kept. The target lies in the box, so an estimate outside it is wrong by at
     /// least its distance to the box; clamped first, one wild correction moves the
     /// [`CnnTarget::Mean`] target by at most the box's width over the count instead of
     /// poisoning it for the rest of the run. `None` keeps the estimate raw (the box stage
