@@ -142,17 +142,24 @@ fn latency_compensation_keeps_a_late_correction_from_overshooting() {
 
 // ---- safety stages: each test runs with the stage, then shows the check fails without it ----
 
-fn nan_correction(disabled: u32) -> (Watch, TestRunner) {
+/// Servoing toward 2 mm, 1 mm, 1 deg on perfect corrections for 0.5 s with `disabled` stages
+/// off, then the next correction's delta replaced by `bad`.
+fn servo_then_bad_correction(disabled: u32, bad: [[f64; 6]; NUM_ARMS]) -> (Watch, TestRunner) {
     let goal = mm_deg(2.0, 1.0, 1.0);
     let mut r = runner(default_params(), [Z, Z], [goal, goal]);
     r.controller.disabled_stages = disabled;
     arm_and_servo(&mut r, ServoLaw::Cnn, None);
     let mut w = Watch::new();
     run_cycles(&mut r, 500, |r| w.see(r));
+    r.hook.override_delta = Some(bad);
+    (w, r)
+}
+
+fn nan_correction(disabled: u32) -> (Watch, TestRunner) {
     let mut bad = [[0.0; 6]; NUM_ARMS];
     bad[0][0] = f64::NAN;
     bad[1][5] = f64::INFINITY;
-    r.hook.override_delta = Some(bad);
+    let (mut w, mut r) = servo_then_bad_correction(disabled, bad);
     // Up to the next correction (every 16 cycles): the NaN one.
     run_cycles(&mut r, 16, |r| w.see(r));
     (w, r)
@@ -228,13 +235,8 @@ fn safety_correction_outside_the_box_is_clamped() {
 /// The mean target (shipped `gains.cnn_target`) after one correction 1 m and 90 deg away among
 /// perfect ones: the final pose error of arm 0, mm and deg.
 fn one_wild_correction(disabled: u32) -> (f64, f64) {
-    let goal = mm_deg(2.0, 1.0, 1.0);
-    let mut r = runner(default_params(), [Z, Z], [goal, goal]);
-    r.controller.disabled_stages = disabled;
-    arm_and_servo(&mut r, ServoLaw::Cnn, None);
-    let mut w = Watch::new();
-    run_cycles(&mut r, 500, |r| w.see(r));
-    r.hook.override_delta = Some([[1.0, 0.0, 0.0, 0.0, 0.0, PI / 2.0]; NUM_ARMS]);
+    let wild = [[1.0, 0.0, 0.0, 0.0, 0.0, PI / 2.0]; NUM_ARMS];
+    let (mut w, mut r) = servo_then_bad_correction(disabled, wild);
     run_cycles(&mut r, 6_000, |r| w.see(r));
     w.assert_within_limits();
     if disabled == 0 {
