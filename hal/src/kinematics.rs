@@ -246,6 +246,12 @@ impl ArmModel {
     /// rows 3..6 the angular velocity of the flange, both in the parent frame, per rad/s of
     /// each joint.
     pub fn jacobian(&self, q_rad: &Joints) -> Matrix6<f64> {
+        self.fk_and_jacobian(q_rad).1
+    }
+
+    /// [`fk`](Self::fk) and [`jacobian`](Self::jacobian) from one walk down the chain (the
+    /// hard loop needs both every cycle); bit-identical to calling the two.
+    pub fn fk_and_jacobian(&self, q_rad: &Joints) -> (Isometry3<f64>, Matrix6<f64>) {
         let mut axes = [Vector3::zeros(); NUM_JOINTS];
         let mut origins = [Vector3::zeros(); NUM_JOINTS];
         let mut t = self.mounting;
@@ -255,16 +261,15 @@ impl ArmModel {
             origins[i] = t.translation.vector;
             t *= joint_rotation(*axis, q_rad[i]);
         }
-        let p_e = (t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M))
-            .translation
-            .vector;
+        let flange = t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M);
+        let p_e = flange.translation.vector;
         let mut j = Matrix6::zeros();
         for i in 0..NUM_JOINTS {
             let v = axes[i].cross(&(p_e - origins[i]));
             let col = Vector6::new(v.x, v.y, v.z, axes[i].x, axes[i].y, axes[i].z);
             j.set_column(i, &col);
         }
-        j
+        (flange, j)
     }
 
     /// Joint positions that put the flange at `target` (parent frame), by damped least
@@ -495,6 +500,18 @@ mod tests {
         let z = BASE_TO_J2_M + UPPER_ARM_M + FOREARM_M + WRIST_TO_FLANGE_M;
         assert!((p - Vector3::new(SHOULDER_OFFSET_M - ELBOW_OFFSET_M, 0.0, z)).norm() < 1e-12);
         assert!(t.rotation.angle() < 1e-12);
+    }
+
+    #[test]
+    fn one_walk_gives_exactly_fk_and_the_jacobian() {
+        let mut s = 7u64;
+        let arm = ArmModel::vs068();
+        for _ in 0..50 {
+            let q = lcg_joints(&mut s, arm.limits());
+            let (flange, j) = arm.fk_and_jacobian(&q);
+            assert_eq!(flange, arm.fk(&q));
+            assert_eq!(j, arm.jacobian(&q));
+        }
     }
 
     #[test]

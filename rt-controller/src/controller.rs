@@ -20,7 +20,7 @@
 //!   any --fault--> Fault --Reset--> Idle;  any --Shutdown--> rest, disable, exit
 //! ```
 
-use hal::kinematics::ArmModel;
+use hal::kinematics::{ArmModel, isometry_to_pose};
 use hal::{FtReading, JointFeedback, PowerRequest};
 use ipc_types::{
     CommandKind, CommandReply, ControllerMode, ControllerStatus, DriveState, NUM_ARMS, NUM_JOINTS,
@@ -595,8 +595,9 @@ impl Controller {
                     self.raise(fault::JOINT_LIMIT, a as u8, j as u8, q);
                 }
             }
-            self.pose[a] = self.models[a].pose(&fb.q_rad).to_array();
-            jac[a] = self.models[a].jacobian(&fb.q_rad);
+            let (flange, j) = self.models[a].fk_and_jacobian(&fb.q_rad);
+            self.pose[a] = isometry_to_pose(&flange).to_array();
+            jac[a] = j;
             self.history[a].push(now_ns, self.pose[a]);
             self.check_ft(a, &inputs.arms[a].ft);
             // A drive that faults while powered by us is a fault of ours. Drives found faulted
