@@ -12,7 +12,11 @@ current image) and a HEAD (pooled features of both, poses, forces -> 2 x 6), plu
 comparison. Units and normalisation of every input and output travel in each ONNX file's metadata
 (key `vservo.spec`, JSON), so that the Rust side cannot disagree with training.
 
-    python training/definet.py train --data DIR --out models/NAME [--backbone small|vgg16] [--no-ft]
+With --fusion early the two images meet before the backbone instead (current, target and their
+difference as three input channels of one backbone): the encoder then only pools the image (what is
+cached for the target), the head holds the backbone, and the contract with perception is unchanged.
+
+    python training/definet.py train --data DIR --out models/NAME [--backbone small|vgg16] [--no-ft] [--fusion early]
     python training/definet.py export --out models/NAME     # re-export from models/NAME/checkpoint.pt
 """
 
@@ -46,12 +50,15 @@ BACKBONES = {
     "vgg16": [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512],
     # Reduced-width VGG-style backbone: 5 conv layers, for camera rate on 2 CPU cores at 128 x 128.
     "small": [16, "M", 32, "M", 64, "M", 64, "M", 128],
+    # "small" with one more conv and pool in front (8 channels at full size), for 256 x 256 inputs:
+    # the same 8 x 8 x 128 map at about 1.4x the multiply-adds of "small" at 128.
+    "small256": [8, "M", 16, "M", 32, "M", 64, "M", 64, "M", 128],
 }
 
 
-def make_backbone(kind: str, width_div: int = 1, batch_norm: bool = True) -> tuple[nn.Sequential, int]:
+def make_backbone(kind: str, width_div: int = 1, batch_norm: bool = True, in_channels: int = 1) -> tuple[nn.Sequential, int]:
     layers: list[nn.Module] = []
-    c_in = 1
+    c_in = in_channels
     for v in BACKBONES[kind]:
         if v == "M":
             layers.append(nn.MaxPool2d(2))
@@ -103,21 +110,85 @@ class Head(nn.Module):
         self.out_b = nn.Linear(256, 6)
 
     def forward(self, f_cur, f_tgt, poses, forces=None):
-        parts = [f_cur - f_tgt, self.pose_fc(poses.flatten(1))]
+        return self.fuse(f_cur - f_tgt, poses, forces)
+
+    def fuse(self, image_part, poses, forces=None):
+        """The head on an already formed image feature vector [B, feat]."""
+        parts = [image_part, self.pose_fc(poses.flatten(1))]
         if self.use_ft:
             parts.append(self.ft_fc(forces.flatten(1)))
         h = self.trunk(torch.cat(parts, dim=1))
         return torch.stack([self.out_a(h), self.out_b(h)], dim=1)
 
 
-class Definet(nn.Module):
-    def __init__(self, backbone: str = "small", width_div: int = 1, batch_norm: bool = True, use_ft: bool = True, pool_grid: int = 1):
+class ImagePool(nn.Module):
+    """Early fusion's encoder: image [B, 1, H, W] -> the image average-pooled by `k`, flattened
+    [B, (H / k) * (W / k)]. The target's "features" are then its pooled image, computed once."""
+
+    def __init__(self, k: int, side: int):
         super().__init__()
-        bb, channels = make_backbone(backbone, width_div, batch_norm)
-        self.encoder = Encoder(bb, pool_grid)
-        feat = channels * pool_grid * pool_grid
-        self.head = Head(feat, use_ft)
-        self.feat = feat
+        self.k, self.side = k, side // k
+
+    def forward(self, image):
+        x = nn.functional.avg_pool2d(image, self.k) if self.k > 1 else image
+        return x.flatten(1)
+
+
+class FusionHead(nn.Module):
+    """Early fusion's head: the current and target images (as ImagePool gives them) and their
+    difference stacked as three input channels of one backbone, so that the two images are
+    compared pixel by pixel before any pooling; the feature map is average-pooled into grid x grid
+    cells, batch-normalised (the map is all positive, unlike the Siamese difference) and goes on
+    into the same trunk as the Siamese head."""
+
+    def __init__(self, backbone: nn.Sequential, channels: int, side: int, grid: int, use_ft: bool):
+        super().__init__()
+        self.backbone, self.side, self.grid = backbone, side, grid
+        self.bn = nn.BatchNorm1d(channels * grid * grid)
+        self.h = Head(channels * grid * grid, use_ft)
+
+    def forward(self, f_cur, f_tgt, poses, forces=None):
+        c = f_cur.reshape(-1, 1, self.side, self.side)
+        t = f_tgt.reshape(-1, 1, self.side, self.side)
+        f = self.backbone(torch.cat([c, t, c - t], dim=1))
+        f = nn.functional.avg_pool2d(f, int(f.shape[-1]) // self.grid).flatten(1)
+        return self.h.fuse(self.bn(f), poses, forces)
+
+
+class Definet(nn.Module):
+    """fusion "late" (the paper's): a Siamese encoder per image and the head on the difference of
+    their pooled features. fusion "early": the images average-pooled by `input_pool` are the
+    "features", and the head runs one backbone on both (FusionHead); `image_side` is then needed.
+    `input_pool` > 1 average-pools the input image first in either (2: a 128 x 128 input is seen
+    at 64 x 64), inside the graph, so the model contract's image size stays the collector's."""
+
+    def __init__(
+        self,
+        backbone: str = "small",
+        width_div: int = 1,
+        batch_norm: bool = True,
+        use_ft: bool = True,
+        pool_grid: int = 1,
+        fusion: str = "late",
+        input_pool: int = 1,
+        image_side: int = 0,
+    ):
+        super().__init__()
+        bb, channels = make_backbone(backbone, width_div, batch_norm, 3 if fusion == "early" else 1)
+        if fusion == "early":
+            if image_side <= 0 or image_side % input_pool:
+                raise ValueError(f"early fusion: image side {image_side} must be a positive multiple of --input-pool {input_pool}")
+            self.encoder = ImagePool(input_pool, image_side)
+            self.head = FusionHead(bb, channels, image_side // input_pool, pool_grid, use_ft)
+            self.feat = (image_side // input_pool) ** 2
+        elif fusion == "late":
+            if input_pool > 1:
+                bb = nn.Sequential(nn.AvgPool2d(input_pool), *bb)
+            self.encoder = Encoder(bb, pool_grid)
+            self.feat = channels * pool_grid * pool_grid
+            self.head = Head(self.feat, use_ft)
+        else:
+            raise ValueError(f"fusion {fusion!r}: expected late or early")
 
     def forward(self, img_cur, img_tgt, poses, forces=None):
         return self.head(self.encoder(img_cur), self.encoder(img_tgt), poses, forces)
@@ -382,7 +453,9 @@ def train(args) -> None:
         print(f"training on all ordered pairs within episodes: {dt.n_pairs} (Algorithm 1 gives {len(tr)})", flush=True)
     spec["preprocess"] = preprocess_spec(d)
     spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
-    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft, args.pool_grid)
+    if args.fusion == "early" and d.image_shape[0] != d.image_shape[1]:
+        raise SystemExit(f"--fusion early: images are {d.image_shape}, expected square")
+    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft, args.pool_grid, args.fusion, args.input_pool, d.image_shape[0])
     if init is not None:
         net.load_state_dict(init["state_dict"])
         print(f"initialised from {args.init} (epoch {init.get('epoch', '?')}), its normalisation kept", flush=True)
@@ -527,7 +600,8 @@ def load_checkpoint(out: str):
     ck = torch.load(os.path.join(out, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["config"]
     use_ft = not cfg["no_ft"]
-    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft, cfg.get("pool_grid", 1))
+    side = int(ck["spec"]["image"]["shape"][2])
+    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft, cfg.get("pool_grid", 1), cfg.get("fusion", "late"), cfg.get("input_pool", 1), side)
     net.load_state_dict(ck["state_dict"])
     net.eval()
     return net, ck["spec"], cfg, use_ft
@@ -566,7 +640,7 @@ def export(out: str, sample=None) -> None:
     }
     common = dict(spec)
     common["feature_dim"] = net.feat
-    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"], "pool_grid": cfg.get("pool_grid", 1)}
+    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"], "pool_grid": cfg.get("pool_grid", 1), "fusion": cfg.get("fusion", "late"), "input_pool": cfg.get("input_pool", 1)}
     common["uses_force_torque"] = use_ft
     common["graphs"] = {
         name: {"inputs": {n: list(a.shape) for n, a in zip(ins, args)}, "outputs": {outs[0]: [1, net.feat] if name == "encoder" else [1, 2, 6]}}
@@ -622,6 +696,8 @@ def main() -> None:
     t.add_argument("--no-bn", action="store_true", help="plain VGG convs without batch norm (as in the paper)")
     t.add_argument("--no-ft", action="store_true", help="ablation: no force/torque input")
     t.add_argument("--pool-grid", type=int, default=1, help="average-pool the feature map into N x N cells and flatten (1: the paper's global average pooling)")
+    t.add_argument("--fusion", choices=["late", "early"], default="late", help="late: the paper's Siamese branches, subtracted after the backbone; early: current, target and their difference as three input channels of one backbone (the encoder only pools the image)")
+    t.add_argument("--input-pool", type=int, default=1, help="average-pool the input image by this first, inside the graph (2: a 128 x 128 image is seen at 64 x 64)")
     t.add_argument("--epochs", type=int, default=30)
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=1.0, help="Adadelta learning rate")

@@ -15,6 +15,10 @@ def command_flags(c: dict) -> str:
     out = []
     if c.get("no_ft"):
         out.append("--no-ft")
+    if c.get("fusion", "late") != "late":
+        out.append(f"--fusion {c['fusion']}")
+    if c.get("input_pool", 1) != 1:
+        out.append(f"--input-pool {c['input_pool']}")
     if c.get("pool_grid", 1) != 1:
         out.append(f"--pool-grid {c['pool_grid']}")
     if c.get("init"):
