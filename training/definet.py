@@ -86,12 +86,16 @@ class Encoder(nn.Module):
         self.grid = grid
 
     def forward(self, image):
-        f = self.backbone(image)
-        if self.grid == 1:
-            return f.mean(dim=(2, 3))
-        # A fixed kernel (the map side over the grid), so that the export is a plain AveragePool.
-        k = int(f.shape[-1]) // self.grid
-        return nn.functional.avg_pool2d(f, k).flatten(1)
+        return pool_cells(self.backbone(image), self.grid)
+
+
+def pool_cells(f, grid: int):
+    """Feature map [B, C, S, S] -> [B, C * grid * grid]: the global average for grid 1, else the
+    average over grid x grid cells, flattened (channel, then cell row, then cell column)."""
+    if grid == 1:
+        return f.mean(dim=(2, 3))
+    # A fixed kernel (the map side over the grid), so that the export is a plain AveragePool.
+    return nn.functional.avg_pool2d(f, int(f.shape[-1]) // grid).flatten(1)
 
 
 class Head(nn.Module):
@@ -150,8 +154,7 @@ class FusionHead(nn.Module):
     def forward(self, f_cur, f_tgt, poses, forces=None):
         c = f_cur.reshape(-1, 1, self.side, self.side)
         t = f_tgt.reshape(-1, 1, self.side, self.side)
-        f = self.backbone(torch.cat([c, t, c - t], dim=1))
-        f = nn.functional.avg_pool2d(f, int(f.shape[-1]) // self.grid).flatten(1)
+        f = pool_cells(self.backbone(torch.cat([c, t, c - t], dim=1)), self.grid)
         return self.h.fuse(self.bn(f), poses, forces)
 
 
