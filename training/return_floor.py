@@ -63,17 +63,18 @@ def main() -> None:
     # Algorithm 1 alone gives moves_per_press + 1 captures, a whole fine-moves episode the most; the
     # last episode of a folder may be cut short by --pairs and then does not end at r_0.
     sizes = [len(s) for s in d.states.values()]
-    min_captures = max(sizes)
+    if max(sizes) == min(sizes):
+        raise SystemExit(f"--data: no episode has more than {min(sizes)} captures (collect with --fine-moves)")
+    models = [(folder, *dn.load_checkpoint(folder)) for folder in args.models]
     out: dict = {}
     for split, idx in (("held_out", va), ("training", tr)):
-        s = returns(d, np.unique(d.episode[idx]), min_captures)
+        s = returns(d, np.unique(d.episode[idx]), max(sizes))
         n = len(s.current)
-        if n == 0 or min_captures == min(sizes):
-            raise SystemExit(f"--data: no episode has more than {min(sizes)} captures (collect with --fine-moves)")
+        if n == 0:
+            raise SystemExit(f"--data: no whole fine-moves episode among the {split} ones")
         label_max = [float(np.abs(s.delta[:, :, :2]).max() * 1e3), float(np.degrees(np.abs(s.delta[:, :, 5]).max()))]
         res: dict = {"returns": n, "label_max_mm_deg": label_max, "models": {}}
-        for folder in args.models:
-            net, spec, _, use_ft = dn.load_checkpoint(folder)
+        for folder, net, spec, _, use_ft in models:
             _, pred, _ = dn.evaluate(net, s, np.arange(n), spec, use_ft)
             rz = np.abs(np.degrees(ds.wrap_angle(pred[..., 5])))
             xy = np.abs(pred[..., :2]).max(axis=2) * 1e3
