@@ -30,7 +30,12 @@
 //!   `[fx, fy, fz, tx, ty, tz]` on the tool in its sensor frame, N and N m, true: no bias, no
 //!   noise), `label` (2 x 6, `pose_target - pose_current`, angles wrapped), the same three in the
 //!   cell frame at the pad centre (`pad_current_cell`, `pad_target_cell`, `wrench_current_cell`,
-//!   `wrench_target_cell`, `label_cell`), and `max_height_current_m`, `max_height_target_m`.
+//!   `wrench_target_cell`, `label_cell`), `slip_current`, `slip_target` (2 x 3: how each pad's
+//!   stuck patch has slipped since the press, `[shift_x_m, shift_y_m, turn_rad]` in the pad
+//!   frame, [`crate::cloth::PadSlip`]), and `max_height_current_m`, `max_height_target_m`.
+//! - With `--cloth-state`: `cloth_target.f32`, `cloth_current.f32`, every particle of each
+//!   pair's two captures as `[x_m, y_m, z_m, u_px, v_px]` (little-endian f32; cell frame; `(u, v)`
+//!   in the stored image), described by `meta.cloth_state`.
 //! - `target.u8`, `current.u8`: the images, `pairs` records of `side * side` bytes each (row-major
 //!   Mono8, `side` = 128 by default), record `i` belonging to pair `i`. Each is the centred
 //!   square crop of the 640 x 480 render, box-downsampled, with the ROI mask applied (masked
@@ -87,6 +92,10 @@ pub struct CollectConfig {
     pub fine_half_width_m: f64,
     /// Half-angle of the fine moves about `r_0` about z, rad.
     pub fine_half_angle_rad: f64,
+    /// Also record the cloth's particles at every capture ([`Capture::cloth`]; the data set's
+    /// `cloth_target.f32` and `cloth_current.f32`): the simulator's privileged state, for
+    /// asking what the image could tell at best, not a model input.
+    pub cloth_state: bool,
     /// Simulated control period, s.
     pub control_dt_s: f64,
     /// Settling after pressing down, s.
@@ -112,6 +121,7 @@ impl Default for CollectConfig {
             fine_moves: 0,
             fine_half_width_m: 0.001,
             fine_half_angle_rad: 1.0f64.to_radians(),
+            cloth_state: false,
             control_dt_s: 0.001,
             press_settle_s: 0.15,
             move_s: 0.4,
@@ -179,6 +189,13 @@ pub struct Capture {
     pub wrench_cell: [[f64; 6]; 2],
     /// Highest point of the cloth, m.
     pub max_height_m: f64,
+    /// How each pad's stuck patch has slipped since the pad went down
+    /// ([`crate::cloth::PadSlip`]): `[shift_x_m, shift_y_m, turn_rad]` in the pad frame (A, B).
+    pub slip: [[f64; 3]; 2],
+    /// With [`CollectConfig::cloth_state`]: each cloth particle (row-major over the grid) as
+    /// `[x_m, y_m, z_m, u_px, v_px]`, its cell-frame position and where it projects in the
+    /// stored image ([`StoredImage::cloth_state`]); empty otherwise.
+    pub cloth: Vec<[f32; 5]>,
 }
 
 impl Capture {
@@ -202,8 +219,15 @@ impl Capture {
                 [f[0], f[1], f[2], 0.0, 0.0, cloth.pad_torque_z_nm(i)]
             }),
             max_height_m: cloth.max_height_m(),
+            slip: [0, 1].map(|i| slip_of(cloth, i)),
+            cloth: Vec::new(),
         }
     }
+}
+
+fn slip_of(cloth: &Cloth, pad: usize) -> [f64; 3] {
+    let s = cloth.pad_slip(pad);
+    [s.shift_m[0], s.shift_m[1], s.turn_rad]
 }
 
 /// The captures of one episode and its diagnostics.
@@ -302,6 +326,33 @@ impl StoredImage {
             }
         }
         image
+    }
+
+    /// The particles of `cloth` as [`Capture::cloth`] records them: cell-frame position and
+    /// the stored image's pixel coordinates `(u, v)` (column, row; pixel centres at
+    /// half-integers) of that position as `camera` sees it. Whether a particle is seen is the
+    /// reader's to decide from the ROI mask at `(u, v)` (pads and the lower band are masked;
+    /// the cloth has no texture, so a flat patch's in-plane motion shows nowhere but at its
+    /// outline).
+    pub fn cloth_state(&self, camera: &Camera, cloth: &Cloth) -> Vec<[f32; 5]> {
+        let p = camera.params();
+        let crop = p.width_px.min(p.height_px);
+        let (u_off, v_off) = ((p.width_px - crop) / 2, (p.height_px - crop) / 2);
+        let scale = self.side as f64 / crop as f64;
+        cloth
+            .positions_cell_m()
+            .iter()
+            .map(|q| {
+                let (u, v) = camera.project(*q);
+                [
+                    q[0] as f32,
+                    q[1] as f32,
+                    q[2] as f32,
+                    ((u - u_off as f64) * scale) as f32,
+                    ((v - v_off as f64) * scale) as f32,
+                ]
+            })
+            .collect()
     }
 }
 
@@ -431,6 +482,11 @@ impl Collector {
                 + inv * Vector3::new(w[3], w[4], w[5]);
             wrench[i] = [f_s.x, f_s.y, f_s.z, t_s.x, t_s.y, t_s.z];
         }
+        let cloth = if self.cfg.cloth_state {
+            self.stored.cloth_state(&self.camera, &self.cloth)
+        } else {
+            Vec::new()
+        };
         Capture {
             image,
             pose,
@@ -438,6 +494,8 @@ impl Collector {
             pad_cell,
             wrench_cell,
             max_height_m: self.cloth.max_height_m(),
+            slip: [0, 1].map(|i| slip_of(&self.cloth, i)),
+            cloth,
         }
     }
 
@@ -598,7 +656,7 @@ fn json_f64(s: &mut String, v: f64) {
     }
 }
 
-fn json_rows(s: &mut String, rows: &[[f64; 6]; 2]) {
+fn json_rows<const N: usize>(s: &mut String, rows: &[[f64; N]; 2]) {
     s.push('[');
     for (i, r) in rows.iter().enumerate() {
         if i > 0 {
@@ -769,6 +827,50 @@ pub struct DatasetWriter {
     pairs: usize,
     episodes: usize,
     target_height_sum_m: f64,
+    cloth: Option<ClothFiles>,
+}
+
+/// `cloth_target.f32` and `cloth_current.f32`, opened with the first pair that has a cloth state.
+#[derive(Debug)]
+struct ClothFiles {
+    particles: usize,
+    target_path: PathBuf,
+    current_path: PathBuf,
+    target: std::io::BufWriter<std::fs::File>,
+    current: std::io::BufWriter<std::fs::File>,
+}
+
+impl ClothFiles {
+    fn create(dir: &Path, particles: usize) -> Result<Self, CollectError> {
+        let (target_path, current_path) =
+            (dir.join("cloth_target.f32"), dir.join("cloth_current.f32"));
+        let open = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(p).map_err(io_error(p))?,
+            ))
+        };
+        Ok(Self {
+            particles,
+            target: open(&target_path)?,
+            current: open(&current_path)?,
+            target_path,
+            current_path,
+        })
+    }
+}
+
+/// Writes `particles` as little-endian f32, five per particle.
+fn write_cloth(
+    out: &mut std::io::BufWriter<std::fs::File>,
+    path: &Path,
+    particles: &[[f32; 5]],
+) -> Result<(), CollectError> {
+    for p in particles {
+        for v in p {
+            out.write_all(&v.to_le_bytes()).map_err(io_error(path))?;
+        }
+    }
+    Ok(())
 }
 
 impl DatasetWriter {
@@ -797,6 +899,7 @@ impl DatasetWriter {
             pairs: 0,
             episodes: 0,
             target_height_sum_m: 0.0,
+            cloth: None,
         })
     }
 
@@ -835,9 +938,25 @@ impl DatasetWriter {
                     });
                 }
             }
+            let particles = cur.cloth.len();
+            let expected = self.cloth.as_ref().map_or(0, |c| c.particles);
+            if tgt.cloth.len() != particles || (self.pairs > 0 && particles != expected) {
+                return Err(CollectError::Config {
+                    field: "capture cloth state length",
+                    value: tgt.cloth.len().max(particles) as f64,
+                    accepted: "the same particle count in every capture (0 without cloth_state)",
+                });
+            }
+            if self.pairs == 0 && particles > 0 {
+                self.cloth = Some(ClothFiles::create(&self.dir, particles)?);
+            }
             let (tp, cp) = (&self.target_path, &self.current_path);
             self.target.write_all(&tgt.image).map_err(io_error(tp))?;
             self.current.write_all(&cur.image).map_err(io_error(cp))?;
+            if let Some(c) = self.cloth.as_mut() {
+                write_cloth(&mut c.target, &c.target_path, &tgt.cloth)?;
+                write_cloth(&mut c.current, &c.current_path, &cur.cloth)?;
+            }
             let label: [[f64; 6]; 2] = [0, 1].map(|i| {
                 kinematics::pose_delta(
                     &Pose::from_array(cur.pose[i]),
@@ -872,6 +991,11 @@ impl DatasetWriter {
                 json_rows(s, rows);
                 s.push(',');
             }
+            for (name, rows) in [("slip_current", &cur.slip), ("slip_target", &tgt.slip)] {
+                let _ = write!(s, "\"{name}\":");
+                json_rows(s, rows);
+                s.push(',');
+            }
             s.push_str("\"max_height_current_m\":");
             json_f64(s, cur.max_height_m);
             s.push_str(",\"max_height_target_m\":");
@@ -897,6 +1021,10 @@ impl DatasetWriter {
     ) -> Result<usize, CollectError> {
         self.target.flush().map_err(io_error(&self.target_path))?;
         self.current.flush().map_err(io_error(&self.current_path))?;
+        if let Some(c) = self.cloth.as_mut() {
+            c.target.flush().map_err(io_error(&c.target_path))?;
+            c.current.flush().map_err(io_error(&c.current_path))?;
+        }
         let mask_path = self.dir.join("roi_mask.u8");
         std::fs::write(&mask_path, &self.mask_small).map_err(io_error(&mask_path))?;
         let side = self.side;
@@ -917,6 +1045,14 @@ impl DatasetWriter {
             camera.height_px,
             camera.width_px.min(camera.height_px),
         );
+        if let Some(c) = &self.cloth {
+            let _ = write!(
+                json,
+                ",\"cloth_state\":{{\"particles\":{},\"files\":{{\"target\":\"cloth_target.f32\",\"current\":\"cloth_current.f32\"}},\
+                 \"layout\":\"per pair, per particle (grid row-major): [x_m, y_m, z_m, u_px, v_px] as little-endian f32; cell frame; (u, v) in the stored image\"}}",
+                c.particles,
+            );
+        }
         if !extra_meta.is_empty() {
             json.push(',');
             json.push_str(extra_meta);

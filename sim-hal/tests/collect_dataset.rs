@@ -101,7 +101,69 @@ fn collect_with_fine_moves_counts_pairs_per_episode() {
     assert_eq!((s.pairs, s.episodes), (14, 2));
     let labels = std::fs::read_to_string(dir.join("labels.json")).expect("labels");
     assert!(labels.contains("\"fine_moves\":3"));
+    assert_eq!(labels.matches("\"slip_current\":[[").count(), 14);
+    assert_eq!(labels.matches("\"slip_target\":[[").count(), 14);
     assert_eq!(labels.matches("\"step\":7").count(), 2);
+}
+
+#[test]
+fn cloth_state_is_written_beside_unchanged_images() {
+    let cfg = CollectConfig {
+        pairs: 4,
+        seed: 9,
+        ..CollectConfig::default()
+    };
+    let plain = out_dir("collect_plain");
+    let with = out_dir("collect_cloth_state");
+    collect(&cfg, &plain, &mut |_| {}).expect("collect");
+    let cfg_cloth = CollectConfig {
+        cloth_state: true,
+        ..cfg.clone()
+    };
+    collect(&cfg_cloth, &with, &mut |_| {}).expect("collect with cloth state");
+    // The option only adds files (and their entry in the meta): the images are the same bytes.
+    for file in ["target.u8", "current.u8", "roi_mask.u8"] {
+        let a = std::fs::read(plain.join(file)).expect("read");
+        let b = std::fs::read(with.join(file)).expect("read");
+        assert!(a == b, "{file} changed with cloth_state");
+    }
+    assert!(!plain.join("cloth_target.f32").exists());
+    let labels = std::fs::read_to_string(with.join("labels.json")).expect("labels");
+    let particles = 41 * 41;
+    assert!(labels.contains(&format!("\"cloth_state\":{{\"particles\":{particles}")));
+    let read = |name: &str| -> Vec<f32> {
+        std::fs::read(with.join(name))
+            .expect("read")
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    let (target, current) = (read("cloth_target.f32"), read("cloth_current.f32"));
+    assert_eq!(target.len(), 4 * particles * 5);
+    assert_eq!(current.len(), target.len());
+    // Consecutive pairs chain: the current cloth of pair 1 is the target cloth of pair 0.
+    let rec = particles * 5;
+    assert_eq!(current[rec..2 * rec], target[..rec]);
+    // Positions are on the table within the cloth's square and inside the stored image, and
+    // the mask hides the particles at the pads' centres.
+    let mask = std::fs::read(with.join("roi_mask.u8")).expect("mask");
+    let side = 128.0;
+    let mut masked = 0;
+    for p in target[..rec].chunks_exact(5) {
+        assert!(p[0].abs() < 0.2 && p[1].abs() < 0.2, "{p:?}");
+        assert!((-0.001..0.02).contains(&p[2]), "{p:?}");
+        assert!(
+            p[3] > 0.0 && p[3] < side && p[4] > 0.0 && p[4] < side,
+            "{p:?}"
+        );
+        if mask[p[4] as usize * 128 + p[3] as usize] == 0 {
+            masked += 1;
+        }
+    }
+    assert!(
+        masked > 20 && masked < particles / 2,
+        "{masked} of {particles} particles under the mask"
+    );
 }
 
 /// On demand (`cargo test -p sim-hal --test collect_dataset -- --ignored --nocapture`): the

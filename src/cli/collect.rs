@@ -32,6 +32,11 @@ pub struct Args {
     /// Algorithm 1's four random moves: near-zero labels in the state a servo run ends in.
     #[arg(long, default_value_t = 0)]
     pub fine_moves: usize,
+    /// Also write the cloth's particles at every capture (`cloth_target.f32`,
+    /// `cloth_current.f32`): the simulator's privileged state, for probes of what the image can
+    /// tell, not a model input.
+    #[arg(long)]
+    pub cloth_state: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -41,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         threads: args.threads.max(1),
         image_side_px: args.image_side,
         fine_moves: args.fine_moves,
+        cloth_state: args.cloth_state,
         ..CollectConfig::default()
     };
     let bar = ProgressBar::new(args.pairs as u64);
