@@ -44,6 +44,9 @@ class Dataset:
     episode: np.ndarray | None = None  # press-down index per pair, for a split that never shares an episode
     # Captured states (image index, pose, wrench) per episode in capture order, when the format has them.
     states: dict | None = None
+    # With label="fabric": per image, the fabric-consistent pose minus the pad's (2 x 6, base frame),
+    # added to every label formed from the images (all_ordered_pairs too).
+    fabric_offset: np.ndarray | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -95,9 +98,39 @@ def _pick(d: dict, *names):
     raise KeyError(f"none of {names} in {sorted(d)}")
 
 
-def load_collect_v1(root: str, meta_all: dict) -> Dataset:
+# Yaw of each arm's base frame about the cell's z axis (sim_hal::base_in_cell): a base-frame vector
+# is the cell-frame one turned by -yaw.
+BASE_YAW_RAD = (-np.pi / 2, np.pi / 2)
+LABELS = ("pad", "fabric")
+
+
+def fabric_offsets(pad_cell: np.ndarray, slip: np.ndarray) -> np.ndarray:
+    """Per capture (n x 2 arms), the fabric-consistent pose minus the pad pose in each arm's base
+    frame (n x 2 x 6; x, y, rz non-zero). The patch stuck to a pad sits where the pad pose P
+    composed with its slip S (sim_hal::cloth::PadSlip: shift in the pad frame, turn) would have
+    put it unslipped: P * S. A pair's fabric label is its pad label plus the difference of its two
+    captures' offsets: exactly P_t S_t S_c^-1 - P_c in rz, and in x-y up to the (turn difference x
+    shift) cross term, which is zero while the shift is (it is in 95 % of the captures)."""
+    th = pad_cell[:, :, 5]
+    sx, sy = slip[:, :, 0], slip[:, :, 1]
+    cx = np.cos(th) * sx - np.sin(th) * sy
+    cy = np.sin(th) * sx + np.cos(th) * sy
+    out = np.zeros(pad_cell.shape[:2] + (6,))
+    for a, yaw in enumerate(BASE_YAW_RAD):
+        c, s_ = np.cos(-yaw), np.sin(-yaw)
+        out[:, a, 0] = c * cx[:, a] - s_ * cy[:, a]
+        out[:, a, 1] = s_ * cx[:, a] + c * cy[:, a]
+    out[:, :, 5] = slip[:, :, 2]
+    return out
+
+
+def load_collect_v1(root: str, meta_all: dict, label: str = "pad") -> Dataset:
     """`vservo-collect-v1` (sim-hal/src/collect/README.md): labels.json {"meta", "pairs"}, the images
-    as raw records in target.u8 / current.u8 (record i belongs to pair i), roi_mask.u8 (255 = kept)."""
+    as raw records in target.u8 / current.u8 (record i belongs to pair i), roi_mask.u8 (255 = kept).
+
+    label "pad" (the paper's): r_target - r_current of the pads. "fabric": where the fabric says
+    the pad should go, the pad label corrected by how the patch under each pad slipped between the
+    two captures (needs the pairs' slip_current / slip_target)."""
     meta = meta_all["meta"]
     pairs = meta_all["pairs"]
     n, side = int(meta["pairs"]), int(meta["image_side_px"])
@@ -116,6 +149,18 @@ def load_collect_v1(root: str, meta_all: dict) -> Dataset:
     cur = records(files.get("current", "current.u8"), n)
     mask = (records(files.get("roi_mask", "roi_mask.u8"), 1)[0] > 127).astype(np.uint8)
     delta = np.array([p["label"] for p in pairs], dtype=np.float64).reshape(n, 2, 6)
+    offset = None
+    if label == "fabric":
+        try:
+            pad = np.array([[p["pad_target_cell"] for p in pairs], [p["pad_current_cell"] for p in pairs]], dtype=np.float64)
+            slip = np.array([[p["slip_target"] for p in pairs], [p["slip_current"] for p in pairs]], dtype=np.float64)
+        except KeyError as e:
+            raise ValueError(f"{root}/labels.json: label 'fabric' needs the pairs' {e} (collected before slips were recorded: collect again)") from e
+        # Per image: targets then currents, as the images are stacked below.
+        offset = fabric_offsets(pad.reshape(2 * n, 2, 6), slip.reshape(2 * n, 2, 3))
+        delta = delta + offset[:n] - offset[n:]
+    elif label != "pad":
+        raise ValueError(f"label {label!r}: expected one of {LABELS}")
     delta[..., 3:] = wrap_angle(delta[..., 3:])
     # The captures of each episode: state 0 is the current image of step 1, state j the target of step j.
     states: dict = {}
@@ -137,6 +182,7 @@ def load_collect_v1(root: str, meta_all: dict) -> Dataset:
         recipe={k: v for k, v in meta.items() if k not in ("images",)},
         episode=np.array([p["episode"] for p in pairs], dtype=np.int64),
         states=states,
+        fabric_offset=offset,
     )
 
 
@@ -155,6 +201,8 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
                 if i == k:
                     continue
                 dl = pk - pi
+                if d.fabric_offset is not None:
+                    dl = dl + d.fabric_offset[ik] - d.fabric_offset[ii]
                 dl[:, 3:] = wrap_angle(dl[:, 3:])
                 tgt.append(ik)
                 cur.append(ii)
@@ -173,10 +221,11 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
         recipe=d.recipe,
         episode=np.array(ep, dtype=np.int64),
         states=d.states,
+        fabric_offset=d.fabric_offset,
     )
 
 
-def load(root: str) -> Dataset:
+def load(root: str, label: str = "pad") -> Dataset:
     """Loads a dataset folder written by `vservo collect` (or by `synth.py`).
 
     Raises ValueError with the file and field when the layout is not understood.
@@ -192,7 +241,9 @@ def load(root: str) -> Dataset:
     with open(labels_path) as f:
         meta = json.load(f)
     if meta.get("meta", {}).get("format") == "vservo-collect-v1":
-        return load_collect_v1(root, meta)
+        return load_collect_v1(root, meta, label)
+    if label != "pad":
+        raise ValueError(f"{labels_path}: label {label!r} needs the vservo-collect-v1 format (pad slips)")
     units = meta.get("units", {})
     pairs = _pick(meta, "pairs", "samples")
 
@@ -241,10 +292,10 @@ def load(root: str) -> Dataset:
     )
 
 
-def load_many(roots: list[str]) -> Dataset:
+def load_many(roots: list[str], label: str = "pad") -> Dataset:
     """Concatenates several dataset folders (e.g. collections with different seeds); episode numbers
     are offset so that the split by episode never mixes folders' episodes."""
-    parts = [load(r) for r in roots]
+    parts = [load(r, label) for r in roots]
     if len(parts) == 1:
         return parts[0]
     shapes = {p.image_shape for p in parts}
@@ -281,4 +332,5 @@ def load_many(roots: list[str]) -> Dataset:
         recipe=recipe,
         episode=np.concatenate(ep),
         states=states,
+        fabric_offset=np.concatenate([p.fabric_offset for p in parts]) if label == "fabric" else None,
     )

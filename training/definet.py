@@ -18,6 +18,7 @@ cached for the target), the head holds the backbone, and the contract with perce
 
     python training/definet.py train --data DIR --out models/NAME [--backbone small|vgg16] [--no-ft] [--fusion early]
     python training/definet.py export --out models/NAME     # re-export from models/NAME/checkpoint.pt
+    python training/definet.py ensemble --members models/A models/B --out models/NAME   # average A and B
 """
 
 from __future__ import annotations
@@ -195,6 +196,91 @@ class Definet(nn.Module):
 
     def forward(self, img_cur, img_tgt, poses, forces=None):
         return self.head(self.encoder(img_cur), self.encoder(img_tgt), poses, forces)
+
+
+class EnsembleEncoder(nn.Module):
+    """image -> the members' pooled features, concatenated [B, sum of their feature dims]: still
+    one feature vector per image, so the target's is computed once as for a single network."""
+
+    def __init__(self, encoders: list[nn.Module]):
+        super().__init__()
+        self.encoders = nn.ModuleList(encoders)
+
+    def forward(self, image):
+        return torch.cat([e(image) for e in self.encoders], dim=1)
+
+
+class EnsembleHead(nn.Module):
+    """Each member's head on its slice of the features; the members' outputs are denormalised
+    with each member's own output statistics, averaged, and normalised again with the first
+    member's, so that the ensemble's output reads as the first member's spec says."""
+
+    def __init__(self, heads: list[nn.Module], dims: list[int], out_specs: list[dict]):
+        super().__init__()
+        self.heads = nn.ModuleList(heads)
+        self.bounds = [(sum(dims[:i]), sum(dims[: i + 1])) for i in range(len(dims))]
+        k = len(heads)
+        m0, s0 = (torch.tensor(out_specs[0][f], dtype=torch.float32) for f in ("mean", "std"))
+        for i, o in enumerate(out_specs):
+            m, s = (torch.tensor(o[f], dtype=torch.float32) for f in ("mean", "std"))
+            # (mean_i (y_i * s_i + m_i) - m_0) / s_0 = sum_i (y_i * a_i + b_i)
+            self.register_buffer(f"scale{i}", s / (k * s0))
+            self.register_buffer(f"shift{i}", (m - m0) / (k * s0))
+
+    def forward(self, f_cur, f_tgt, poses, forces=None):
+        out = 0
+        for i, (head, (lo, hi)) in enumerate(zip(self.heads, self.bounds)):
+            y = head(f_cur[:, lo:hi], f_tgt[:, lo:hi], poses, forces)
+            out = out + y * getattr(self, f"scale{i}") + getattr(self, f"shift{i}")
+        return out
+
+
+class Ensemble(nn.Module):
+    """The mean of several trained networks' predictions, as one network with the same encoder /
+    head contract (members must agree on every input's normalisation: the same data and split)."""
+
+    def __init__(self, members: list[tuple[Definet, dict]]):
+        super().__init__()
+        self.encoder = EnsembleEncoder([n.encoder for n, _ in members])
+        self.feat = sum(n.feat for n, _ in members)
+        self.head = EnsembleHead([n.head for n, _ in members], [n.feat for n, _ in members], [sp["output"] for _, sp in members])
+
+    def forward(self, img_cur, img_tgt, poses, forces=None):
+        return self.head(self.encoder(img_cur), self.encoder(img_tgt), poses, forces)
+
+
+# What ensemble members must agree on: everything that shapes the inputs.
+ENSEMBLE_SHARED = (("image",), ("poses",), ("forces",), ("preprocess",))
+
+
+def make_ensemble(args) -> None:
+    """Writes OUT/checkpoint.pt holding every member's checkpoint, and exports it."""
+    cks = [torch.load(os.path.join(m, "checkpoint.pt"), map_location="cpu", weights_only=False) for m in args.members]
+    for m, ck in zip(args.members, cks):
+        if "members" in ck:
+            raise SystemExit(f"{m}/checkpoint.pt: is an ensemble already; expected a single trained network")
+    first = cks[0]
+    use_ft = not first["config"]["no_ft"]
+    for m, ck in zip(args.members[1:], cks[1:]):
+        if (not ck["config"]["no_ft"]) != use_ft:
+            raise SystemExit(f"{m}/checkpoint.pt: config.no_ft = {ck['config']['no_ft']}, expected {first['config']['no_ft']} as in {args.members[0]}")
+        for (key,) in ENSEMBLE_SHARED:
+            if ck["spec"].get(key) != first["spec"].get(key):
+                raise SystemExit(f"{m}/spec.json: field {key!r} differs from {args.members[0]}'s; ensemble members must be trained on the same data and split")
+    os.makedirs(args.out, exist_ok=True)
+    cfg = {
+        "ensemble": [os.path.abspath(m) for m in args.members],
+        "no_ft": first["config"]["no_ft"],
+        "combine": "mean of the members' denormalised outputs",
+        "members": [ck["config"] for ck in cks],
+    }
+    out = {
+        "config": cfg,
+        "spec": first["spec"],
+        "members": [{"config": ck["config"], "spec": ck["spec"], "state_dict": ck["state_dict"]} for ck in cks],
+    }
+    torch.save(out, os.path.join(args.out, "checkpoint.pt"))
+    export(args.out)
 
 
 class FullGraph(nn.Module):
@@ -430,7 +516,7 @@ def train(args) -> None:
     np.random.seed(args.seed)
     use_ft = not args.no_ft
     t0 = time.time()
-    d = ds.load_many(args.data)
+    d = ds.load_many(args.data, args.label)
     print(f"loaded {d.n_pairs} pairs, {d.images.shape[0]} images {d.image_shape} in {time.time() - t0:.1f}s", flush=True)
     init = None
     if args.init:
@@ -442,7 +528,7 @@ def train(args) -> None:
             raise SystemExit(f"--init {args.init}: --data must start with its training folders {old_dirs}, got {args.data}")
         if bool(init["config"]["no_ft"]) != bool(args.no_ft):
             raise SystemExit(f"--init {args.init}: it was trained with no_ft={init['config']['no_ft']}, this run has no_ft={args.no_ft}")
-        n_old = ds.load_many(old_dirs).n_pairs if len(old_dirs) > 1 else ds.load(old_dirs[0]).n_pairs
+        n_old = ds.load_many(old_dirs, args.label).n_pairs if len(old_dirs) > 1 else ds.load(old_dirs[0], args.label).n_pairs
         tr, va = split_appended(d, n_old, args.val_frac, init["config"]["seed"], args.seed)
         spec = init["spec"]
     else:
@@ -599,15 +685,30 @@ def rle(mask: np.ndarray) -> list[int]:
 # ---------------------------------------------------------------- export
 
 
+def _network(cfg: dict, spec: dict, state_dict: dict) -> Definet:
+    side = int(spec["image"]["shape"][2])
+    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], not cfg["no_ft"], cfg.get("pool_grid", 1), cfg.get("fusion", "late"), cfg.get("input_pool", 1), side)
+    net.load_state_dict(state_dict)
+    return net
+
+
 def load_checkpoint(out: str):
+    """(network, spec, config, uses force/torque) of MODEL_DIR/checkpoint.pt: one trained network,
+    or an ensemble of them (`definet.py ensemble`)."""
     ck = torch.load(os.path.join(out, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["config"]
-    use_ft = not cfg["no_ft"]
-    side = int(ck["spec"]["image"]["shape"][2])
-    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], use_ft, cfg.get("pool_grid", 1), cfg.get("fusion", "late"), cfg.get("input_pool", 1), side)
-    net.load_state_dict(ck["state_dict"])
+    if "members" in ck:
+        net = Ensemble([(_network(m["config"], m["spec"], m["state_dict"]), m["spec"]) for m in ck["members"]])
+    else:
+        net = _network(cfg, ck["spec"], ck["state_dict"])
     net.eval()
-    return net, ck["spec"], cfg, use_ft
+    return net, ck["spec"], cfg, not cfg["no_ft"]
+
+
+def backbone_info(cfg: dict) -> dict:
+    if "members" in cfg:
+        return {"ensemble": [backbone_info(m) for m in cfg["members"]], "combine": cfg["combine"]}
+    return {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"], "pool_grid": cfg.get("pool_grid", 1), "fusion": cfg.get("fusion", "late"), "input_pool": cfg.get("input_pool", 1)}
 
 
 def _onnx_export(module, args, path, in_names, out_names):
@@ -643,7 +744,7 @@ def export(out: str, sample=None) -> None:
     }
     common = dict(spec)
     common["feature_dim"] = net.feat
-    common["backbone"] = {"kind": cfg["backbone"], "width_div": cfg["width_div"], "batch_norm": not cfg["no_bn"], "pool_grid": cfg.get("pool_grid", 1), "fusion": cfg.get("fusion", "late"), "input_pool": cfg.get("input_pool", 1)}
+    common["backbone"] = backbone_info(cfg)
     common["uses_force_torque"] = use_ft
     common["graphs"] = {
         name: {"inputs": {n: list(a.shape) for n, a in zip(ins, args)}, "outputs": {outs[0]: [1, net.feat] if name == "encoder" else [1, 2, 6]}}
@@ -675,7 +776,7 @@ def evaluate_cmd(args) -> None:
     splits them), overall and on the pairs near the target, where the servo loop settles."""
     torch.set_num_threads(args.threads)
     net, spec, _, use_ft = load_checkpoint(args.model)
-    d = ds.load_many(args.data)
+    d = ds.load_many(args.data, args.label)
     _, va = split_by_episode(d, args.val_frac, args.seed)
     if args.all:
         va = np.arange(d.n_pairs)
@@ -698,6 +799,7 @@ def main() -> None:
     t.add_argument("--width-div", type=int, default=1, help="divide every conv width by this (vgg16 at /4: 4)")
     t.add_argument("--no-bn", action="store_true", help="plain VGG convs without batch norm (as in the paper)")
     t.add_argument("--no-ft", action="store_true", help="ablation: no force/torque input")
+    t.add_argument("--label", choices=ds.LABELS, default="pad", help="pad: the pads' pose difference (the paper's); fabric: corrected by how the cloth slipped under each pad between the two captures, where the fabric says the pad should go (data with slip_* fields)")
     t.add_argument("--pool-grid", type=int, default=1, help="average-pool the feature map into N x N cells and flatten (1: the paper's global average pooling)")
     t.add_argument("--fusion", choices=["late", "early"], default="late", help="late: the paper's Siamese branches, subtracted after the backbone; early: current, target and their difference as three input channels of one backbone (the encoder only pools the image)")
     t.add_argument("--input-pool", type=int, default=1, help="average-pool the input image by this first, inside the graph (2: a 128 x 128 image is seen at 64 x 64)")
@@ -720,12 +822,17 @@ def main() -> None:
     e = sub.add_parser("export")
     e.add_argument("--out", required=True)
     e.set_defaults(func=lambda a: export(a.out))
+    n = sub.add_parser("ensemble", help="one model folder that averages several trained networks' predictions (same data and split)")
+    n.add_argument("--members", required=True, nargs="+", help="trained model folders (checkpoint.pt)")
+    n.add_argument("--out", required=True)
+    n.set_defaults(func=make_ensemble)
     v = sub.add_parser("eval", help="a model's MAE on the held-out episodes of --data (overall and near the target)")
     v.add_argument("--model", required=True)
     v.add_argument("--data", required=True, nargs="+")
     v.add_argument("--val-frac", type=float, default=0.15)
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--all", action="store_true", help="every pair of --data, not only the held-out episodes")
+    v.add_argument("--label", choices=ds.LABELS, default="pad", help="score against the pad or the fabric label (see train --label)")
     v.add_argument("--near-mm", type=float, default=1.0)
     v.add_argument("--near-deg", type=float, default=1.0)
     v.add_argument("--threads", type=int, default=2)

@@ -8,6 +8,11 @@ the held-out episodes of --data (split as `definet.py train` splits them) and on
 this prints the median and p90 of |rz| and the worst arm's x/y it reads, and the share of returns
 where it reads both arms within the success tolerance (0.5 mm, 0.5 deg).
 
+With --label fabric the label of a return is where the fabric says the pad should go: not zero
+where the cloth slipped under a pad during the moves. The figures are then of the model's error
+against that label (what it reads minus it), and `label_rz_deg_median` / `label_over_tol` say how
+far the slips moved it.
+
     .venv/bin/python training/return_floor.py --models models/definet-small M2... --data DIRS...
 """
 
@@ -33,6 +38,8 @@ def returns(d: ds.Dataset, episodes: np.ndarray, min_captures: int) -> ds.Datase
             continue
         (i0, p0, _), (il, pl, fl) = st[0], st[-1]
         dl = p0 - pl
+        if d.fabric_offset is not None:
+            dl = dl + d.fabric_offset[i0] - d.fabric_offset[il]
         dl[:, 3:] = ds.wrap_angle(dl[:, 3:])
         cur.append(il)
         tgt.append(i0)
@@ -51,12 +58,13 @@ def main() -> None:
     ap.add_argument("--data", required=True, nargs="+", help="the models' training folders, with --fine-moves ones among them")
     ap.add_argument("--val-frac", type=float, default=0.15)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--label", choices=ds.LABELS, default="pad", help="pad: the label of a return is zero; fabric: corrected by the slips (dataset.py)")
     ap.add_argument("--tol-mm", type=float, default=0.5)
     ap.add_argument("--tol-deg", type=float, default=0.5)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    d = ds.load_many(args.data)
+    d = ds.load_many(args.data, args.label)
     if d.states is None:
         raise SystemExit("--data: these folders keep no per-episode captures (need vservo-collect-v1)")
     tr, va = dn.split_by_episode(d, args.val_frac, args.seed)
@@ -73,11 +81,19 @@ def main() -> None:
         if n == 0:
             raise SystemExit(f"--data: no whole fine-moves episode among the {split} ones")
         label_max = [float(np.abs(s.delta[:, :, :2]).max() * 1e3), float(np.degrees(np.abs(s.delta[:, :, 5]).max()))]
-        res: dict = {"returns": n, "label_max_mm_deg": label_max, "models": {}}
+        lab_rz = np.abs(np.degrees(s.delta[..., 5]))
+        lab_xy = np.abs(s.delta[..., :2]).max(axis=2) * 1e3
+        res: dict = {
+            "returns": n,
+            "label_max_mm_deg": label_max,
+            "label_rz_deg_median": np.median(lab_rz, 0).round(3).tolist(),
+            "label_over_tol": round(float(((lab_rz.max(1) >= args.tol_deg) | (lab_xy.max(1) >= args.tol_mm)).mean()), 3),
+            "models": {},
+        }
         for folder, net, spec, _, use_ft in models:
-            _, pred, _ = dn.evaluate(net, s, np.arange(n), spec, use_ft)
-            rz = np.abs(np.degrees(ds.wrap_angle(pred[..., 5])))
-            xy = np.abs(pred[..., :2]).max(axis=2) * 1e3
+            _, _, err = dn.evaluate(net, s, np.arange(n), spec, use_ft)
+            rz = np.abs(np.degrees(err[..., 5]))
+            xy = np.abs(err[..., :2]).max(axis=2) * 1e3
             within = (rz.max(1) < args.tol_deg) & (xy.max(1) < args.tol_mm)
             res["models"][folder] = {
                 "rz_read_deg_median": np.median(rz, 0).round(3).tolist(),
