@@ -5,7 +5,8 @@ for models A and B (both must have been trained on these folders with that split
 - each model's rz MAE per arm, overall and on the pairs within --near-mm and --near-deg;
 - the correlation of the two models' signed rz errors, and the rz MAE of the mean of their outputs
   (an ensemble of the two): errors that correlate near 1 and an ensemble no better than either say
-  the rest is in the inputs, not in one network;
+  the rest is in the inputs, not in one network (or in the labels: with --label pad, the slip
+  between two captures is an error every model that sees only the fabric shares);
 - for model A: its rz MAE on --train-pairs training pairs against held out (over-fitting?), the
   correlation of its held-out residual with the label (shrinkage toward zero), and the held-out R^2
   of a least-squares fit of its residual on both arms' wrenches fitted on the training pairs (does
@@ -48,17 +49,18 @@ def main() -> None:
     ap.add_argument("--near-mm", type=float, default=1.0)
     ap.add_argument("--near-deg", type=float, default=1.0)
     ap.add_argument("--train-pairs", type=int, default=4000)
+    ap.add_argument("--label", choices=ds.LABELS, default="pad", help="score against the pad or the fabric label (definet.py train --label): errors two models share may be the label's")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
-    d = ds.load_many(args.data)
+    d = ds.load_many(args.data, args.label)
     tr, va = dn.split_by_episode(d, args.val_frac, args.seed)
     lab = d.delta[va]
     near = (np.abs(lab[:, :, :2]).max(axis=(1, 2)) <= args.near_mm * 1e-3) & (
         np.abs(np.degrees(lab[:, :, 5])).max(axis=1) <= args.near_deg
     )
-    out: dict = {"pairs": int(len(va)), "near_pairs": int(near.sum()), "models": {}}
+    out: dict = {"label": args.label, "pairs": int(len(va)), "near_pairs": int(near.sum()), "models": {}}
     preds, errs = [], []
     for name, folder in [("a", args.a), ("b", args.b)]:
         net, spec, _, use_ft = dn.load_checkpoint(folder)

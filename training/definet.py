@@ -781,7 +781,11 @@ def evaluate_cmd(args) -> None:
     if args.all:
         va = np.arange(d.n_pairs)
     _, _, err = evaluate(net, d, va, spec, use_ft)
-    out = {"model": os.path.abspath(args.model), "data": [os.path.abspath(x) for x in args.data], "pairs": int(len(va)), "val_mae": per_axis_mae(err)}
+    out = {"model": os.path.abspath(args.model), "data": [os.path.abspath(x) for x in args.data], "label": args.label, "pairs": int(len(va)), "val_mae": per_axis_mae(err)}
+    if d.fabric_offset is not None:
+        # How far the fabric label is from the pad label on these pairs: the slip between captures.
+        shift = np.abs(np.degrees(ds.wrap_angle(d.fabric_offset[d.target[va], :, 5] - d.fabric_offset[d.current[va], :, 5])))
+        out["fabric_minus_pad_rz_deg"] = {"mean": shift.mean(0).round(3).tolist(), "p90": np.percentile(shift, 90, axis=0).round(3).tolist(), "share_over_0.1": (shift > 0.1).mean(0).round(3).tolist()}
     lab = d.delta[va]
     near = (np.abs(lab[:, :, :2]).max(axis=(1, 2)) <= args.near_mm * 1e-3) & (np.abs(np.degrees(lab[:, :, 5])).max(axis=1) <= args.near_deg)
     if near.any():
