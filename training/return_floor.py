@@ -2,11 +2,13 @@
 
 `vservo collect --fine-moves K` ends every episode's captures exactly at the press pose r_0: the pair
 (current = that last capture, target = the flat I_0) has the label zero in pose, but the cloth has
-been moved (and may have slipped under a pad) in between. It is the state a converged servo run ends
-in: whatever a model reads there is an error the closed loop cannot servo away. For each model, on
-the held-out episodes of --data (split as `definet.py train` splits them) and on the training ones,
-this prints the median and p90 of |rz| and the worst arm's x/y it reads, and the share of returns
-where it reads both arms within the success tolerance (0.5 mm, 0.5 deg).
+been moved (and may have slipped under a pad) in between. It is meant as the state a converged servo
+run ends in, but after Algorithm 1's moves the fabric has usually slipped under a pad (on the shipped
+data the fabric label is beyond the tolerance in 81 % of the held-out returns): with the pad label a
+model is scored against a pose the image does not show, so this is not a floor; use --label fabric.
+For each model, on the held-out episodes of --data (split as `definet.py train` splits them) and on
+the training ones, this prints the median and p90 of |rz| and the worst arm's x/y it reads, and the
+share of returns where it reads both arms within the success tolerance (0.5 mm, 0.5 deg).
 
 With --label fabric the label of a return is where the fabric says the pad should go: not zero
 where the cloth slipped under a pad during the moves. The figures are then of the model's error
