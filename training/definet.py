@@ -250,7 +250,7 @@ class Ensemble(nn.Module):
 
 
 # What ensemble members must agree on: everything that shapes the inputs.
-ENSEMBLE_SHARED = (("image",), ("poses",), ("forces",), ("preprocess",))
+ENSEMBLE_SHARED = ("image", "poses", "forces", "preprocess")
 
 
 def make_ensemble(args) -> None:
@@ -264,7 +264,7 @@ def make_ensemble(args) -> None:
     for m, ck in zip(args.members[1:], cks[1:]):
         if (not ck["config"]["no_ft"]) != use_ft:
             raise SystemExit(f"{m}/checkpoint.pt: config.no_ft = {ck['config']['no_ft']}, expected {first['config']['no_ft']} as in {args.members[0]}")
-        for (key,) in ENSEMBLE_SHARED:
+        for key in ENSEMBLE_SHARED:
             if ck["spec"].get(key) != first["spec"].get(key):
                 raise SystemExit(f"{m}/spec.json: field {key!r} differs from {args.members[0]}'s; ensemble members must be trained on the same data and split")
     os.makedirs(args.out, exist_ok=True)
