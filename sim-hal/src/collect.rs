@@ -844,19 +844,21 @@ impl ClothFiles {
     fn create(dir: &Path, particles: usize) -> Result<Self, CollectError> {
         let (target_path, current_path) =
             (dir.join("cloth_target.f32"), dir.join("cloth_current.f32"));
-        let open = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
-            Ok(std::io::BufWriter::new(
-                std::fs::File::create(p).map_err(io_error(p))?,
-            ))
-        };
         Ok(Self {
             particles,
-            target: open(&target_path)?,
-            current: open(&current_path)?,
+            target: create_file(&target_path)?,
+            current: create_file(&current_path)?,
             target_path,
             current_path,
         })
     }
+}
+
+/// Creates (truncates) `path` for buffered writing.
+fn create_file(path: &Path) -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
+    Ok(std::io::BufWriter::new(
+        std::fs::File::create(path).map_err(io_error(path))?,
+    ))
 }
 
 /// Writes `particles` as little-endian f32, five per particle.
@@ -881,18 +883,13 @@ impl DatasetWriter {
     /// When the folder or a file cannot be created.
     pub fn create(dir: &Path, stored: &StoredImage) -> Result<Self, CollectError> {
         std::fs::create_dir_all(dir).map_err(io_error(dir))?;
-        let create = |p: &Path| -> Result<std::io::BufWriter<std::fs::File>, CollectError> {
-            Ok(std::io::BufWriter::new(
-                std::fs::File::create(p).map_err(io_error(p))?,
-            ))
-        };
         let (target_path, current_path) = (dir.join("target.u8"), dir.join("current.u8"));
         Ok(Self {
             dir: dir.to_path_buf(),
             side: stored.side,
             mask_small: stored.mask_small.clone(),
-            target: create(&target_path)?,
-            current: create(&current_path)?,
+            target: create_file(&target_path)?,
+            current: create_file(&current_path)?,
             target_path,
             current_path,
             pairs_json: String::new(),
