@@ -47,6 +47,8 @@ class Dataset:
     # With label="fabric": per image, the fabric-consistent pose minus the pad's (2 x 6, base frame),
     # added to every label formed from the images (all_ordered_pairs too).
     fabric_offset: np.ndarray | None = None
+    # The wrench at each pair's target capture (n_pairs x 2 x 6), where the format records it.
+    wrenches_target: np.ndarray | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -183,6 +185,7 @@ def load_collect_v1(root: str, meta_all: dict, label: str = "pad") -> Dataset:
         episode=np.array([p["episode"] for p in pairs], dtype=np.int64),
         states=states,
         fabric_offset=offset,
+        wrenches_target=np.array([p["wrench_target"] for p in pairs], dtype=np.float64).reshape(n, 2, 6),
     )
 
 
@@ -193,11 +196,11 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
     its pairs. Shares d's images."""
     if d.states is None:
         raise ValueError("dataset has no per-episode states")
-    tgt, cur, poses, wr, de, ep = [], [], [], [], [], []
+    tgt, cur, poses, wr, wt, de, ep = [], [], [], [], [], [], []
     for e in episodes:
         st = d.states.get(int(e), [])
         for i, (ii, pi, fi) in enumerate(st):
-            for k, (ik, pk, _fk) in enumerate(st):
+            for k, (ik, pk, fk) in enumerate(st):
                 if i == k:
                     continue
                 dl = pk - pi
@@ -208,6 +211,7 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
                 cur.append(ii)
                 poses.append(pi)
                 wr.append(fi)
+                wt.append(fk)
                 de.append(dl)
                 ep.append(e)
     return Dataset(
@@ -222,6 +226,7 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
         episode=np.array(ep, dtype=np.int64),
         states=d.states,
         fabric_offset=d.fabric_offset,
+        wrenches_target=np.array(wt),
     )
 
 
@@ -333,4 +338,5 @@ def load_many(roots: list[str], label: str = "pad") -> Dataset:
         episode=np.concatenate(ep),
         states=states,
         fabric_offset=np.concatenate([p.fabric_offset for p in parts]) if label == "fabric" else None,
+        wrenches_target=np.concatenate([p.wrenches_target for p in parts]) if all(p.wrenches_target is not None for p in parts) else None,
     )

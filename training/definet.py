@@ -102,13 +102,13 @@ def pool_cells(f, grid: int):
 class Head(nn.Module):
     """(pooled current features, pooled target features, poses [B,2,6], forces [B,2,6]) -> [B, 2, 6]."""
 
-    def __init__(self, feat: int, use_ft: bool = True):
+    def __init__(self, feat: int, use_ft: bool = True, ft_width: int = 6):
         super().__init__()
         self.use_ft = use_ft
         self.pose_fc = nn.Sequential(nn.Linear(12, 64), nn.ReLU(inplace=True))
         n = feat + 64
         if use_ft:
-            self.ft_fc = nn.Sequential(nn.Linear(12, 64), nn.ReLU(inplace=True))
+            self.ft_fc = nn.Sequential(nn.Linear(2 * ft_width, 64), nn.ReLU(inplace=True))
             n += 64
         self.trunk = nn.Sequential(nn.Linear(n, 256), nn.ReLU(inplace=True), nn.Linear(256, 256), nn.ReLU(inplace=True))
         self.out_a = nn.Linear(256, 6)
@@ -176,12 +176,18 @@ class Definet(nn.Module):
         fusion: str = "late",
         input_pool: int = 1,
         image_side: int = 0,
+        target_ft: bool = False,
     ):
         super().__init__()
+        # With target_ft the force input is [B, 2, 12] per arm: the current wrench, then the one
+        # at the target image's capture.
+        ftw = 12 if target_ft else 6
         bb, channels = make_backbone(backbone, width_div, batch_norm, 3 if fusion == "early" else 1)
         if fusion == "early":
             if image_side <= 0 or image_side % input_pool:
                 raise ValueError(f"early fusion: image side {image_side} must be a positive multiple of --input-pool {input_pool}")
+            if target_ft:
+                raise ValueError("target_ft: only with fusion late")
             self.encoder = ImagePool(input_pool, image_side)
             self.head = FusionHead(bb, channels, image_side // input_pool, pool_grid, use_ft)
             self.feat = (image_side // input_pool) ** 2
@@ -190,7 +196,7 @@ class Definet(nn.Module):
                 bb = nn.Sequential(nn.AvgPool2d(input_pool), *bb)
             self.encoder = Encoder(bb, pool_grid)
             self.feat = channels * pool_grid * pool_grid
-            self.head = Head(self.feat, use_ft)
+            self.head = Head(self.feat, use_ft, ftw)
         else:
             raise ValueError(f"fusion {fusion!r}: expected late or early")
 
@@ -400,8 +406,23 @@ def norm_poses(p: np.ndarray, spec: dict) -> torch.Tensor:
 
 
 def norm_forces(f: np.ndarray, spec: dict) -> torch.Tensor:
+    """[..., 2, 6] wrenches, or [..., 2, 12] (current then target, with `target_ft`): each 6-block
+    normalised with the same per-arm statistics."""
     s = spec["forces"]
-    return torch.from_numpy(((f - np.array(s["mean"])) / np.array(s["std"])).astype(np.float32))
+    mean, std = np.array(s["mean"]), np.array(s["std"])
+    if f.shape[-1] == 12:
+        mean, std = np.concatenate([mean, mean], axis=-1), np.concatenate([std, std], axis=-1)
+    return torch.from_numpy(((f - mean) / std).astype(np.float32))
+
+
+def force_input(wr_cur: np.ndarray, wr_tgt: np.ndarray | None, spec: dict) -> np.ndarray:
+    """The wrenches as the network takes them: the current ones, and with `target_ft` the target
+    capture's appended per arm."""
+    if not spec.get("target_ft"):
+        return wr_cur
+    if wr_tgt is None:
+        raise SystemExit("target_ft: these data do not record the wrench at the target capture")
+    return np.concatenate([wr_cur, wr_tgt], axis=-1)
 
 
 def norm_delta(y: np.ndarray, spec: dict) -> torch.Tensor:
@@ -444,7 +465,8 @@ def batch_tensors(d: ds.Dataset, idx: np.ndarray, spec: dict, use_ft: bool):
     cur = norm_images(d.images[d.current[idx]], spec, d.roi_mask)
     tgt = norm_images(d.images[d.target[idx]], spec, d.roi_mask)
     poses = norm_poses(d.poses[idx], spec)
-    forces = norm_forces(d.wrenches[idx], spec) if use_ft else None
+    wt = d.wrenches_target[idx] if d.wrenches_target is not None else None
+    forces = norm_forces(force_input(d.wrenches[idx], wt, spec), spec) if use_ft else None
     return cur, tgt, poses, forces
 
 
@@ -482,7 +504,8 @@ def pair_batches(d: ds.Dataset, perm: np.ndarray, batch: int):
         b = perm[s : s + batch]
         imgs = np.concatenate([d.current[b], d.target[b]])
         k = np.arange(len(b))
-        yield imgs, k, k + len(b), d.poses[b], d.wrenches[b], d.delta[b]
+        wt = d.wrenches_target[b] if d.wrenches_target is not None else None
+        yield imgs, k, k + len(b), d.poses[b], d.wrenches[b], wt, d.delta[b]
 
 
 def episode_batches(d: ds.Dataset, episodes: np.ndarray, per_batch: int, identity: bool = False):
@@ -491,23 +514,26 @@ def episode_batches(d: ds.Dataset, episodes: np.ndarray, per_batch: int, identit
     pairs, in the same labelling). With `identity`, also (i, i) with the label zero: a current
     image equal to the target means no motion, the fixed point the servo loop must settle on."""
     for s in range(0, len(episodes), per_batch):
-        imgs, cur, tgt, poses, wr, de = [], [], [], [], [], []
+        imgs, cur, tgt, poses, wr, wt, de = [], [], [], [], [], [], []
         for e in episodes[s : s + per_batch]:
             st = d.states[int(e)]
             base = len(imgs)
             imgs.extend(ii for ii, _, _ in st)
-            for i, (_, pi, fi) in enumerate(st):
-                for k, (_, pk, _) in enumerate(st):
+            for i, (ii, pi, fi) in enumerate(st):
+                for k, (ik, pk, fk) in enumerate(st):
                     if i == k and not identity:
                         continue
                     dl = pk - pi
+                    if d.fabric_offset is not None:
+                        dl = dl + d.fabric_offset[ik] - d.fabric_offset[ii]
                     dl[:, 3:] = ds.wrap_angle(dl[:, 3:])
                     cur.append(base + i)
                     tgt.append(base + k)
                     poses.append(pi)
                     wr.append(fi)
+                    wt.append(fk)
                     de.append(dl)
-        yield np.array(imgs), np.array(cur), np.array(tgt), np.array(poses), np.array(wr), np.array(de)
+        yield np.array(imgs), np.array(cur), np.array(tgt), np.array(poses), np.array(wr), np.array(wt), np.array(de)
 
 
 def train(args) -> None:
@@ -540,11 +566,22 @@ def train(args) -> None:
         dt = ds.all_ordered_pairs(d, np.unique(d.episode[tr]))
         tr_idx = np.arange(dt.n_pairs)
         print(f"training on all ordered pairs within episodes: {dt.n_pairs} (Algorithm 1 gives {len(tr)})", flush=True)
+    if args.target_ft:
+        if args.no_ft:
+            raise SystemExit("--target-ft: not with --no-ft")
+        if args.fusion != "late":
+            raise SystemExit("--target-ft: only with --fusion late")
+        if d.wrenches_target is None:
+            raise SystemExit("--target-ft: these data do not record the wrench at the target capture")
+        spec["target_ft"] = True
+        spec["forces"]["shape"] = [1, 2, 12]
+        spec["forces"]["components"] = spec["forces"]["components"] + [f"target_{c}" for c in spec["forces"]["components"]]
+        spec["forces"]["meaning"] = "per arm the current wrench, then the wrench at the target image's capture; both normalised with the same mean and std"
     spec["preprocess"] = preprocess_spec(d)
     spec["dataset"] = {"format": d.recipe.get("format", "unknown"), "pose_layout": d.recipe.get("pose_layout", ""), "wrench_layout": d.recipe.get("wrench_layout", "")}
     if args.fusion == "early" and d.image_shape[0] != d.image_shape[1]:
         raise SystemExit(f"--fusion early: images are {d.image_shape}, expected square")
-    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft, args.pool_grid, args.fusion, args.input_pool, d.image_shape[0])
+    net = Definet(args.backbone, args.width_div, not args.no_bn, use_ft, args.pool_grid, args.fusion, args.input_pool, d.image_shape[0], args.target_ft)
     if init is not None:
         net.load_state_dict(init["state_dict"])
         print(f"initialised from {args.init} (epoch {init.get('epoch', '?')}), its normalisation kept", flush=True)
@@ -568,12 +605,14 @@ def train(args) -> None:
         tl, n = 0.0, 0
         te = time.time()
         batches = episode_batches(d, rng.permutation(train_eps), args.episode_batch, args.identity_pairs) if by_episode else pair_batches(dt, rng.permutation(tr_idx), args.batch)
-        for imgs, cur_i, tgt_i, poses_np, wr_np, delta_np in batches:
+        for imgs, cur_i, tgt_i, poses_np, wr_np, wt_np, delta_np in batches:
             if use_ft and ft_sigma.any():
                 # The sensor's white noise, and a residual bias per sample (calibration error).
                 wr_np = wr_np + rng.normal(0.0, 1.0, wr_np.shape) * ft_sigma + rng.normal(0.0, 1.0, (wr_np.shape[0], 2, 1)) * ft_sigma
+                if wt_np is not None:
+                    wt_np = wt_np + rng.normal(0.0, 1.0, wt_np.shape) * ft_sigma + rng.normal(0.0, 1.0, (wt_np.shape[0], 2, 1)) * ft_sigma
             feats = net.encoder(norm_images(d.images[imgs], spec, d.roi_mask))
-            forces = norm_forces(wr_np, spec) if use_ft else None
+            forces = norm_forces(force_input(wr_np, wt_np, spec), spec) if use_ft else None
             y = net.head(feats[cur_i], feats[tgt_i], norm_poses(poses_np, spec), forces)
             loss = eq3_loss(y, norm_delta(delta_np, spec), weights)
             opt.zero_grad()
@@ -604,7 +643,8 @@ def train(args) -> None:
             print(f"time budget of {args.max_minutes} min reached after epoch {epoch + 1}", flush=True)
             break
     k = va[0]
-    export(args.out, (d.images[d.current[k]], d.images[d.target[k]], d.poses[k], d.wrenches[k], d.delta[k]))
+    wt = d.wrenches_target[k] if d.wrenches_target is not None else None
+    export(args.out, (d.images[d.current[k]], d.images[d.target[k]], d.poses[k], force_input(d.wrenches[k], wt, spec), d.delta[k]))
 
 
 def config(args) -> dict:
@@ -687,7 +727,7 @@ def rle(mask: np.ndarray) -> list[int]:
 
 def _network(cfg: dict, spec: dict, state_dict: dict) -> Definet:
     side = int(spec["image"]["shape"][2])
-    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], not cfg["no_ft"], cfg.get("pool_grid", 1), cfg.get("fusion", "late"), cfg.get("input_pool", 1), side)
+    net = Definet(cfg["backbone"], cfg["width_div"], not cfg["no_bn"], not cfg["no_ft"], cfg.get("pool_grid", 1), cfg.get("fusion", "late"), cfg.get("input_pool", 1), side, bool(spec.get("target_ft")))
     net.load_state_dict(state_dict)
     return net
 
@@ -727,17 +767,18 @@ def export(out: str, sample=None) -> None:
     img = torch.zeros(1, 1, h, w)
     feat = torch.zeros(1, net.feat)
     pz = torch.zeros(1, 2, 6)
+    fz = torch.zeros(1, 2, 12 if spec.get("target_ft") else 6)
     graphs = {
         "encoder": (net.encoder, (img,), ["image"], ["features"]),
         "head": (
             HeadGraph(net.head),
-            (feat, feat, pz) + ((pz,) if use_ft else ()),
+            (feat, feat, pz) + ((fz,) if use_ft else ()),
             ["features_current", "features_target", "poses"] + (["forces"] if use_ft else []),
             ["delta"],
         ),
         "full": (
             FullGraph(net),
-            (img, img, pz) + ((pz,) if use_ft else ()),
+            (img, img, pz) + ((fz,) if use_ft else ()),
             ["image_current", "image_target", "poses"] + (["forces"] if use_ft else []),
             ["delta"],
         ),
@@ -807,6 +848,7 @@ def main() -> None:
     t.add_argument("--pool-grid", type=int, default=1, help="average-pool the feature map into N x N cells and flatten (1: the paper's global average pooling)")
     t.add_argument("--fusion", choices=["late", "early"], default="late", help="late: the paper's Siamese branches, subtracted after the backbone; early: current, target and their difference as three input channels of one backbone (the encoder only pools the image)")
     t.add_argument("--input-pool", type=int, default=1, help="average-pool the input image by this first, inside the graph (2: a 128 x 128 image is seen at 64 x 64)")
+    t.add_argument("--target-ft", action="store_true", help="also give the head the wrench at the target image's capture (per arm after the current one: forces [1, 2, 12]); the paper gives the current one only")
     t.add_argument("--epochs", type=int, default=30)
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=1.0, help="Adadelta learning rate")

@@ -40,6 +40,8 @@ def _inputs(spec: dict, rng: np.random.Generator):
     poses[:, 1] -= off_c[:, 1]
     poses[:, 5] -= off_c[:, 2]
     forces = np.array([[1.5, -0.4, -6.0, 0.02, -0.01, 0.003], [-1.2, 0.3, -5.5, -0.015, 0.012, -0.002]])
+    if spec.get("target_ft"):  # the target capture's wrench after the current one, per arm
+        forces = np.concatenate([forces, 0.9 * forces], axis=-1)
     return cur, tgt, poses, forces
 
 

@@ -12,7 +12,10 @@ in-plane motion shows nowhere but at the cloth's outline. What the camera can se
 - `height`: the cloth's height field in the table's frame (Eulerian, where the ROI keeps it): the
   checker's shifts and the shading show it; here it is given exact, as a perfect depth camera would;
 - `outline`: how far the cloth's edge moved along its normal, where the ROI keeps it;
-- `ft`: both arms' wrenches at the two captures (the network's other input).
+- `ft`: both arms' wrenches at the two captures; `ft_current`: at the current capture alone, which
+  is what the network is given;
+- `image`: the network's own image input, average-pooled (`--image-pool`) where the ROI keeps it:
+  whether a reader of the grey levels, linear or an MLP, gets what the geometry gives.
 And, as a ceiling no camera reaches, `particles`: every particle's displacement, the masked ones
 under the pads included (they stick to the pads, so this holds rz unless a patch slipped).
 
@@ -39,6 +42,10 @@ import return_floor as rf
 # Eulerian height grid over the table, m: the cloth's 25 cm square plus a margin for its moves.
 GRID_HALF_M = 0.135
 GRID_CELLS = 54
+FEATURE_SETS = (
+    "height", "outline", "height+outline", "ft", "height+outline+ft", "image", "image+ft",
+    "ft_current", "height+outline+ft_current", "image+ft_current", "particles",
+)
 
 
 def load_cloth(roots: list[str]) -> np.ndarray:
@@ -161,6 +168,10 @@ def main() -> None:
     ap.add_argument("--mlp", type=int, default=0, help="also fit an MLP for this many epochs")
     ap.add_argument("--label", choices=ds.LABELS, default="pad", help="fit and score against the pad or the fabric label (definet.py train --label)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--features", nargs="+", choices=FEATURE_SETS, default=list(FEATURE_SETS), help="the feature sets to probe (default: all)")
+    ap.add_argument("--height-noise-mm", type=float, default=0.0, help="Gaussian noise (sigma, mm) added to every height cell of every image, as a depth camera's")
+    ap.add_argument("--outline-noise-mm", type=float, default=0.0, help="Gaussian noise (sigma, mm) added to every outline position of every image")
+    ap.add_argument("--image-pool", type=int, default=2, help="`image` features: the stored image average-pooled by this factor (2: 64 x 64 from 128)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -185,6 +196,11 @@ def main() -> None:
     # moves a few mm, so this is the edge the camera always sees).
     edge_kept = kept(mask, cloth[:, edge_idx, 3], cloth[:, edge_idx, 4]).all(axis=0)
     edge_pos = edge_pos[:, edge_kept]
+    # A real sensor's precision: independent Gaussian noise per image and value (seeded), to ask how
+    # exact the geometry must be for what it gives.
+    noise = np.random.default_rng(args.seed + 1)
+    heights = heights + noise.normal(0.0, args.height_noise_mm * 1e-3, heights.shape)
+    edge_pos = edge_pos + noise.normal(0.0, args.outline_noise_mm * 1e-3, edge_pos.shape)
     particles = cloth[:, :, :3].reshape(len(cloth), -1)
     # Each image's wrenches: the captures' (states) and the pairs' current ones (a step's current
     # image is the previous step's target, stored again).
@@ -195,6 +211,15 @@ def main() -> None:
     wrench[d.current] = d.wrenches.reshape(len(d.current), -1)
     if np.isnan(wrench).any():
         raise SystemExit("--data: an image has no wrench (neither a capture nor a pair's current image)")
+
+    # What the network itself is given: the stored image (average-pooled for the ridge's sake, where
+    # the ROI keeps the whole pooled cell), grey levels in [0, 1].
+    k = args.image_pool
+    hh, ww = d.images.shape[1] // k, d.images.shape[2] // k
+    pooled = d.images[:, : hh * k, : ww * k].reshape(len(d.images), hh, k, ww, k).mean(axis=(2, 4)) / 255.0
+    roi = np.ones(d.images.shape[1:]) if mask is None else (mask > 0).astype(float)
+    cell_kept = roi[: hh * k, : ww * k].reshape(hh, k, ww, k).min(axis=(1, 3)) > 0
+    pixels = pooled[:, cell_kept]
 
     def pairs(episodes):
         return ds.all_ordered_pairs(d, episodes)
@@ -219,15 +244,22 @@ def main() -> None:
         "height+outline": lambda c, t: np.c_[heights[t] - heights[c], edge_pos[t] - edge_pos[c]],
         "ft": lambda c, t: np.c_[wrench[c], wrench[t] - wrench[c]],
         "height+outline+ft": lambda c, t: np.c_[heights[t] - heights[c], edge_pos[t] - edge_pos[c], wrench[c], wrench[t] - wrench[c]],
+        "image": lambda c, t: pixels[t] - pixels[c],
+        "image+ft": lambda c, t: np.c_[pixels[t] - pixels[c], wrench[c], wrench[t] - wrench[c]],
+        # The network is given the current wrench alone (its input contract), not the target's.
+        "ft_current": lambda c, t: wrench[c],
+        "height+outline+ft_current": lambda c, t: np.c_[heights[t] - heights[c], edge_pos[t] - edge_pos[c], wrench[c]],
+        "image+ft_current": lambda c, t: np.c_[pixels[t] - pixels[c], wrench[c]],
         "particles": lambda c, t: particles[t] - particles[c],
     }
+    features = {k: f for k, f in features.items() if k in args.features}
     target_of = lambda delta: np.c_[delta[:, :, 0], delta[:, :, 1], delta[:, :, 5]]  # noqa: E731
 
     out: dict = {
         "held_out_pairs": int(len(va)),
         "near_pairs": int(near.sum()),
         "returns": int(len(s_ret.current)),
-        "features": {"height_cells": int(grid_kept.sum()), "outline_particles": int(edge_kept.sum()), "particles": int(cloth.shape[1])},
+        "features": {"height_cells": int(grid_kept.sum()), "outline_particles": int(edge_kept.sum()), "image_pixels": int(cell_kept.sum()), "particles": int(cloth.shape[1])},
         "probes": {},
     }
 

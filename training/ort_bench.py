@@ -49,7 +49,7 @@ def main() -> None:
     cur_u8 = rng.integers(0, 256, size=(h, w), dtype=np.uint8)
     tgt = ((rng.integers(0, 256, size=(h, w)).astype(np.float32) / 255.0 - mean) / std).reshape(1, 1, h, w)
     poses = np.zeros((1, 2, 6), np.float32)
-    forces = np.zeros((1, 2, 6), np.float32)
+    forces = np.zeros((1, 2, 12 if spec.get("target_ft") else 6), np.float32)
     f_tgt = enc.run(None, {"image": tgt})[0]
 
     def per_frame():

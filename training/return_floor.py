@@ -33,12 +33,12 @@ import definet as dn
 
 def returns(d: ds.Dataset, episodes: np.ndarray, min_captures: int) -> ds.Dataset:
     """The pairs (last capture, first capture) of the episodes with at least `min_captures`."""
-    cur, tgt, poses, wr, lab = [], [], [], [], []
+    cur, tgt, poses, wr, wt, lab = [], [], [], [], [], []
     for e in episodes:
         st = d.states[int(e)]
         if len(st) < min_captures:
             continue
-        (i0, p0, _), (il, pl, fl) = st[0], st[-1]
+        (i0, p0, f0), (il, pl, fl) = st[0], st[-1]
         dl = p0 - pl
         if d.fabric_offset is not None:
             dl = dl + d.fabric_offset[i0] - d.fabric_offset[il]
@@ -47,10 +47,12 @@ def returns(d: ds.Dataset, episodes: np.ndarray, min_captures: int) -> ds.Datase
         tgt.append(i0)
         poses.append(pl)
         wr.append(fl)
+        wt.append(f0)
         lab.append(dl)
     s = copy.copy(d)
     s.current, s.target = np.array(cur, dtype=np.int64), np.array(tgt, dtype=np.int64)
     s.poses, s.wrenches, s.delta = np.array(poses), np.array(wr), np.array(lab)
+    s.wrenches_target = np.array(wt)
     return s
 
 
