@@ -56,24 +56,41 @@ struct RunArgs {
     target_cache: Option<PathBuf>,
 }
 
-/// Writes the target frame as `width u32 LE, height u32 LE, pixels`.
+/// Writes the target frame as `width u32 LE, height u32 LE, pixels`, then the wrench at its
+/// capture (arm A then B, `[fx, fy, fz, tx, ty, tz]`, 12 f64 LE) for a model that takes it.
 fn save_target(
     path: &std::path::Path,
     width: usize,
     height: usize,
     pixels: &[u8],
+    forces: &[[f64; 6]; 2],
 ) -> std::io::Result<()> {
-    let mut bytes = Vec::with_capacity(8 + pixels.len());
+    let mut bytes = Vec::with_capacity(8 + pixels.len() + TARGET_FORCES_BYTES);
     bytes.extend_from_slice(&(width as u32).to_le_bytes());
     bytes.extend_from_slice(&(height as u32).to_le_bytes());
     bytes.extend_from_slice(pixels);
+    for v in forces.iter().flatten() {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes)?;
     std::fs::rename(tmp, path)
 }
 
-/// Reads a target written by [`save_target`].
-fn load_target(path: &std::path::Path) -> anyhow::Result<(usize, usize, Vec<u8>)> {
+/// The wrench after the pixels of a target cache.
+const TARGET_FORCES_BYTES: usize = 12 * 8;
+
+/// A target read back by [`load_target`].
+struct CachedTarget {
+    width: usize,
+    height: usize,
+    pixels: Vec<u8>,
+    /// Absent in a cache written before the wrench was kept.
+    forces: Option<[[f64; 6]; 2]>,
+}
+
+/// Reads a target written by [`save_target`] (or by an older perception, without the wrench).
+fn load_target(path: &std::path::Path) -> anyhow::Result<CachedTarget> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("reading the target cache {}", path.display()))?;
     anyhow::ensure!(
@@ -84,14 +101,27 @@ fn load_target(path: &std::path::Path) -> anyhow::Result<(usize, usize, Vec<u8>)
     );
     let w = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]) as usize;
     let h = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+    let px = bytes.len() - 8;
     anyhow::ensure!(
-        bytes.len() == 8 + w * h,
-        "{}: {} pixel bytes for a {w}x{h} target, expected {}",
+        px == w * h || px == w * h + TARGET_FORCES_BYTES,
+        "{}: {px} bytes after the header for a {w}x{h} target, expected {} (pixels) or {} (pixels and the wrench)",
         path.display(),
-        bytes.len() - 8,
-        w * h
+        w * h,
+        w * h + TARGET_FORCES_BYTES
     );
-    Ok((w, h, bytes[8..].to_vec()))
+    let forces = (px > w * h).then(|| {
+        let mut f = [[0.0; 6]; 2];
+        for (i, c) in bytes[8 + w * h..].chunks_exact(8).enumerate() {
+            f[i / 6][i % 6] = f64::from_le_bytes(c.try_into().expect("8-byte chunks"));
+        }
+        f
+    });
+    Ok(CachedTarget {
+        width: w,
+        height: h,
+        pixels: bytes[8..8 + w * h].to_vec(),
+        forces,
+    })
 }
 
 /// Robot state older than this means the controller is gone.
@@ -141,9 +171,13 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     if let (Some(m), Some(path)) = (model.as_mut(), &args.target_cache)
         && path.exists()
     {
-        let (w, h, pixels) = load_target(path)?;
-        m.set_target(&Frame::new(w, h, &pixels))
-            .with_context(|| format!("setting the target from {}", path.display()))?;
+        let t = load_target(path)?;
+        let frame = Frame::new(t.width, t.height, &t.pixels);
+        match t.forces {
+            Some(f) => m.set_target_with_forces(&frame, &f),
+            None => m.set_target(&frame),
+        }
+        .with_context(|| format!("setting the target from {}", path.display()))?;
         eprintln!("perception: target restored from {}", path.display());
     }
     let ipc = PerceptionIpc::open(args.prefix.as_deref()).context("perception: opening IPC")?;
@@ -190,12 +224,31 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 if last_frame.is_empty() {
                     return CommandReply::new(cmd.seq, false, 0, RejectReason::NotReady);
                 }
+                // The wrench when the target frame was taken: a model may take it beside the
+                // current one (spec target_ft); others ignore it.
+                // (The newest state when none matches the frame's stamp: the cloth is at rest
+                // when a target is captured.)
+                let forces = last_frame_stamp
+                    .and_then(|t| state_at(&history, t))
+                    .or(history.back())
+                    .map(|s| s.arms.map(|a| a.wrench.to_array()));
+                let forces = match forces {
+                    Some(f) => f,
+                    // Only a model that takes it needs a robot state to capture a target.
+                    None if !m.needs_target_forces() => [[0.0; 6]; 2],
+                    None => return CommandReply::new(cmd.seq, false, 0, RejectReason::NotReady),
+                };
                 let frame = Frame::new(last_frame_size.0, last_frame_size.1, &last_frame);
-                match m.set_target(&frame) {
+                match m.set_target_with_forces(&frame, &forces) {
                     Ok(()) => {
                         if let Some(path) = &args.target_cache
-                            && let Err(e) =
-                                save_target(path, last_frame_size.0, last_frame_size.1, &last_frame)
+                            && let Err(e) = save_target(
+                                path,
+                                last_frame_size.0,
+                                last_frame_size.1,
+                                &last_frame,
+                                &forces,
+                            )
                         {
                             eprintln!(
                                 "perception: target captured, but not saved to {}: {e}",

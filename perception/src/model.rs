@@ -56,6 +56,12 @@ pub enum ModelError {
     FrameSize(#[from] FrameSizeError),
     #[error("no target captured: call set_target before infer")]
     NoTarget,
+    #[error(
+        "{dir}: the model takes the wrench at the target's capture (spec target_ft): set the target with set_target_with_forces"
+    )]
+    NeedsTargetForces { dir: PathBuf },
+    #[error("the wrench at the target's capture is not finite: {forces:?} (N, N m, arm A then B)")]
+    NonFiniteTargetForces { forces: [[f64; 6]; 2] },
     #[error("this model folder has no {FULL_FILE}")]
     NoFullGraph,
     #[error("tract failed running {graph}: {source}")]
@@ -217,7 +223,7 @@ fn signature(role: &str, spec: &ModelSpec) -> Signature {
         ],
     };
     if spec.uses_force_torque {
-        inputs.push(("forces", arms.clone()));
+        inputs.push(("forces", vec![1, 2, if spec.target_ft { 12 } else { 6 }]));
     }
     Signature {
         inputs,
@@ -384,6 +390,8 @@ pub struct Definet {
     feat_target: Arc<Tensor>,
     poses: Arc<Tensor>,
     forces: Arc<Tensor>,
+    /// The wrench at the target's capture (N, N m), for a `target_ft` model.
+    target_forces: [[f64; 6]; 2],
     has_target: bool,
 }
 
@@ -487,7 +495,11 @@ impl Definet {
                 Tensor::zero::<f32>(&[1, spec.feature_dim]).map_err(|e| plan_err(&dir, e))?,
             ),
             poses: Arc::new(Tensor::zero::<f32>(&[1, 2, 6]).map_err(|e| plan_err(&dir, e))?),
-            forces: Arc::new(Tensor::zero::<f32>(&[1, 2, 6]).map_err(|e| plan_err(&dir, e))?),
+            forces: Arc::new(
+                Tensor::zero::<f32>(&[1, 2, if spec.target_ft { 12 } else { 6 }])
+                    .map_err(|e| plan_err(&dir, e))?,
+            ),
+            target_forces: [[0.0; 6]; 2],
             has_target: false,
             pre,
             spec,
@@ -548,12 +560,47 @@ impl Definet {
         Ok(())
     }
 
+    /// Whether the model takes the wrench at the target's capture ([`Self::set_target_with_forces`]).
+    pub fn needs_target_forces(&self) -> bool {
+        self.spec.target_ft
+    }
+
+    /// [`Self::set_target`] for a model that also takes the wrench at the target's capture
+    /// (`forces`, N and N m, as [`Self::infer`] takes the current one); for any other model the
+    /// wrench is ignored.
+    ///
+    /// # Errors
+    /// As [`Self::set_target`]; a non-finite wrench (for a model that takes it) is refused as
+    /// [`ModelError::NonFiniteTargetForces`] and leaves the previous target in place.
+    pub fn set_target_with_forces(
+        &mut self,
+        frame: &Frame<'_>,
+        forces: &[[f64; 6]; 2],
+    ) -> Result<(), ModelError> {
+        if self.spec.target_ft && forces.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(ModelError::NonFiniteTargetForces { forces: *forces });
+        }
+        self.set_target_image(frame)?;
+        self.target_forces = *forces;
+        Ok(())
+    }
+
     /// Makes `frame` the servo target: runs the encoder on it once and caches its pooled features.
     /// A failed call leaves the previous target in place.
     ///
     /// # Errors
-    /// [`ModelError::FrameSize`] for a frame of the wrong size (not fed), or a tract failure.
+    /// [`ModelError::FrameSize`] for a frame of the wrong size (not fed), or a tract failure;
+    /// [`ModelError::NeedsTargetForces`] for a model that takes the target's wrench too.
     pub fn set_target(&mut self, frame: &Frame<'_>) -> Result<(), ModelError> {
+        if self.spec.target_ft {
+            return Err(ModelError::NeedsTargetForces {
+                dir: self.dir.clone(),
+            });
+        }
+        self.set_target_image(frame)
+    }
+
+    fn set_target_image(&mut self, frame: &Frame<'_>) -> Result<(), ModelError> {
         let saved = self.image_target.clone();
         if let Err(e) = Self::load_image(&mut self.pre, &mut self.image_target, frame) {
             self.image_target = saved;
@@ -591,10 +638,19 @@ impl Definet {
             }
         });
         if let Some(f) = &self.spec.forces {
+            let (width, target) = if self.spec.target_ft {
+                (12, Some(&self.target_forces))
+            } else {
+                (6, None)
+            };
             with_slot(&mut self.forces, |dst| {
                 for a in 0..2 {
                     for k in 0..6 {
-                        dst[a * 6 + k] = ((forces[a][k] - f.mean[a][k]) / f.std[a][k]) as f32;
+                        dst[a * width + k] = ((forces[a][k] - f.mean[a][k]) / f.std[a][k]) as f32;
+                        if let Some(t) = target {
+                            dst[a * width + 6 + k] =
+                                ((t[a][k] - f.mean[a][k]) / f.std[a][k]) as f32;
+                        }
                     }
                 }
             });

@@ -66,6 +66,11 @@ pub struct ModelSpec {
     pub output: AffineSpec,
     pub feature_dim: usize,
     pub uses_force_torque: bool,
+    /// The head also takes the wrench at the target image's capture: `forces` is `[1, 2, 12]`, per
+    /// arm the current wrench then the target's, both normalised with `forces`' statistics
+    /// (`definet.py train --target-ft`). Absent: `[1, 2, 6]`, the current wrench only (the paper's).
+    #[serde(default)]
+    pub target_ft: bool,
     pub preprocess: PreprocessSpec,
 }
 
@@ -133,6 +138,9 @@ impl ModelSpec {
                     "absent"
                 }
             ));
+        }
+        if self.target_ft && !self.uses_force_torque {
+            return Err("target_ft is true but uses_force_torque is false, expected both".into());
         }
         if self.feature_dim == 0 {
             return Err("feature_dim is 0, expected > 0".into());

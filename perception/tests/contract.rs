@@ -168,3 +168,67 @@ fn non_finite_input_is_never_valid() {
     // And the next good frame is valid again.
     assert!(net.infer(&f, &ONES, &ONES).expect("runs").is_valid());
 }
+
+#[test]
+fn target_wrench_reaches_its_slots_and_is_required() {
+    let mut net = load("target_ft").expect("target_ft fixture fits the contract");
+    assert!(net.needs_target_forces());
+    let px = vec![10u8; 64];
+    let f = Frame::new(8, 8, &px);
+    // Without the target's wrench the model cannot run: refused, naming the call to use.
+    let err = net
+        .set_target(&f)
+        .expect_err("a target_ft model needs the target wrench");
+    assert!(
+        matches!(err, ModelError::NeedsTargetForces { .. }),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("set_target_with_forces"), "{err}");
+    assert!(!net.has_target());
+    let target: [[f64; 6]; 2] = [
+        [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+        [7.0, 8.0, 9.0, 10.0, 11.0, 12.0],
+    ];
+    net.set_target_with_forces(&f, &target).expect("target");
+    let current: [[f64; 6]; 2] = [[0.5; 6], [-1.0; 6]];
+    let c = net.infer(&f, &ONES, &current).expect("runs");
+    assert!(c.is_valid());
+    for a in 0..2 {
+        for k in 0..6 {
+            // (target - current) normalised (mean 0, std 1), times the output std 2.
+            let want = (target[a][k] - current[a][k]) * 2.0;
+            assert!(
+                (c.delta[a][k] - want).abs() < 1e-5,
+                "arm {a} k {k}: {:?}",
+                c.delta
+            );
+        }
+    }
+    // A non-finite target wrench is refused and the previous target stays.
+    let mut bad = target;
+    bad[1][3] = f64::NAN;
+    let err = net
+        .set_target_with_forces(&f, &bad)
+        .expect_err("NaN wrench");
+    assert!(
+        matches!(err, ModelError::NonFiniteTargetForces { .. }),
+        "{err:?}"
+    );
+    assert_eq!(net.infer(&f, &ONES, &current).expect("runs"), c);
+}
+
+#[test]
+fn a_model_without_target_wrench_ignores_it() {
+    let mut a = load("sqrt").expect("fixture");
+    let mut b = load("sqrt").expect("fixture");
+    assert!(!a.needs_target_forces());
+    let px = vec![10u8; 64];
+    let f = Frame::new(8, 8, &px);
+    a.set_target(&f).expect("target");
+    b.set_target_with_forces(&f, &[[f64::NAN; 6]; 2])
+        .expect("the wrench is not an input of this model");
+    assert_eq!(
+        a.infer(&f, &ONES, &ONES).expect("runs"),
+        b.infer(&f, &ONES, &ONES).expect("runs")
+    );
+}

@@ -138,9 +138,9 @@ fn at_threads(args: &Args, threads: usize) -> anyhow::Result<(Value, u64)> {
     let target = noise(w, h, 1);
     let current = noise(w, h, 2);
     let camera = noise(p.source_width, p.source_height, 3);
-    net.set_target(&Frame::new(w, h, &target))?;
     let poses = net.spec().poses.reference;
     let forces = [[0.0, 0.0, -5.0, 0.0, 0.0, 0.0]; 2];
+    net.set_target_with_forces(&Frame::new(w, h, &target), &forces)?;
     let frame = Frame::new(w, h, &current);
     let cam = Frame::new(p.source_width, p.source_height, &camera);
     let per_frame = time(args.warmup, args.iters, || {

@@ -326,6 +326,8 @@ struct Loop {
     signed_err: Vec<(u64, [f64; 3])>,
     /// The truth of the same frames (x m, y m, rz rad).
     truth: Vec<[f64; 3]>,
+    /// The newest F/T readings the controller read (N, N m, sensor frame), arm A then B.
+    wrench: [[f64; 6]; NUM_ARMS],
     error: Option<String>,
 }
 
@@ -351,6 +353,7 @@ impl Loop {
 impl CycleHook<Cell> for Loop {
     fn before_step(&mut self, _cycle: u64, now_ns: u64, cell: &Cell, inputs: &mut CycleInputs) {
         let world = cell.cell.bus().world();
+        self.wrench = core::array::from_fn(|a| inputs.arms[a].ft.wrench.to_array());
         if let Some(i) = self.pending.iter().position(|(due, _)| *due <= now_ns) {
             inputs.correction = Some(self.pending.remove(i).1);
         }
@@ -613,6 +616,7 @@ fn episode(
         perception_err_near: [0.0; 3],
         signed_err: Vec::new(),
         truth: Vec::new(),
+        wrench: [[0.0; 6]; NUM_ARMS],
         error: None,
     };
     let mut cell = HalCell::new(LockstepCell::new(world));
@@ -652,7 +656,7 @@ fn episode(
         captures.push(Capture::of_world(r.cell.cell.bus().world(), image));
     }
     if let Perceiver::Model(m) = &mut r.hook.perceiver {
-        m.set_target(&Frame::new(640, 480, &r.hook.target_frame))?;
+        m.set_target_with_forces(&Frame::new(640, 480, &r.hook.target_frame), &r.hook.wrench)?;
     }
 
     // Perturb with PBVS.
