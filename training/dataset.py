@@ -189,6 +189,17 @@ def load_collect_v1(root: str, meta_all: dict, label: str = "pad") -> Dataset:
     )
 
 
+def pair_label(d: Dataset, i_img: int, pose_i: np.ndarray, k_img: int, pose_k: np.ndarray) -> np.ndarray:
+    """The label of the pair (current capture i, target capture k) of one episode: pose_k - pose_i,
+    corrected by the fabric offsets of the two images when d carries them (label "fabric"), angles
+    wrapped. Every pair formed from d.states goes through here, so the label option holds for all."""
+    dl = pose_k - pose_i
+    if d.fabric_offset is not None:
+        dl = dl + d.fabric_offset[k_img] - d.fabric_offset[i_img]
+    dl[:, 3:] = wrap_angle(dl[:, 3:])
+    return dl
+
+
 def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
     """Every ordered pair (current i, target k), i != k, of the captures within each given episode:
     5 captures give 20 pairs where Algorithm 1 forms 4 (j-1 -> j). The label is pose_k - pose_i
@@ -203,10 +214,7 @@ def all_ordered_pairs(d: Dataset, episodes) -> Dataset:
             for k, (ik, pk, fk) in enumerate(st):
                 if i == k:
                     continue
-                dl = pk - pi
-                if d.fabric_offset is not None:
-                    dl = dl + d.fabric_offset[ik] - d.fabric_offset[ii]
-                dl[:, 3:] = wrap_angle(dl[:, 3:])
+                dl = pair_label(d, ii, pi, ik, pk)
                 tgt.append(ik)
                 cur.append(ii)
                 poses.append(pi)

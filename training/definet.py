@@ -523,10 +523,7 @@ def episode_batches(d: ds.Dataset, episodes: np.ndarray, per_batch: int, identit
                 for k, (ik, pk, fk) in enumerate(st):
                     if i == k and not identity:
                         continue
-                    dl = pk - pi
-                    if d.fabric_offset is not None:
-                        dl = dl + d.fabric_offset[ik] - d.fabric_offset[ii]
-                    dl[:, 3:] = ds.wrap_angle(dl[:, 3:])
+                    dl = ds.pair_label(d, ii, pi, ik, pk)
                     cur.append(base + i)
                     tgt.append(base + k)
                     poses.append(pi)

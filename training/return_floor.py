@@ -39,10 +39,7 @@ def returns(d: ds.Dataset, episodes: np.ndarray, min_captures: int) -> ds.Datase
         if len(st) < min_captures:
             continue
         (i0, p0, f0), (il, pl, fl) = st[0], st[-1]
-        dl = p0 - pl
-        if d.fabric_offset is not None:
-            dl = dl + d.fabric_offset[i0] - d.fabric_offset[il]
-        dl[:, 3:] = ds.wrap_angle(dl[:, 3:])
+        dl = ds.pair_label(d, il, pl, i0, p0)
         cur.append(il)
         tgt.append(i0)
         poses.append(pl)
