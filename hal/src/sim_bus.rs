@@ -66,6 +66,8 @@ pub struct SimBusClient {
     last_stamp_ns: Option<u64>,
     /// When fresh inputs last arrived ([`SyncMode::Latest`]).
     last_fresh_at: Option<Instant>,
+    /// The longest wait between two fresh inputs so far ([`SyncMode::Latest`]).
+    longest_silence: Duration,
 }
 
 impl core::fmt::Debug for SimBusClient {
@@ -104,6 +106,7 @@ impl SimBusClient {
             wait,
             last_stamp_ns: None,
             last_fresh_at: None,
+            longest_silence: Duration::ZERO,
         })
     }
 
@@ -116,6 +119,12 @@ impl SimBusClient {
 }
 
 impl SimBusClient {
+    /// [`SyncMode::Latest`]: the longest the world went without new inputs, from the first
+    /// fresh inputs on (zero in lockstep). A silence past the wait budget is a lost cell.
+    pub fn longest_silence(&self) -> Duration {
+        self.longest_silence
+    }
+
     /// [`SyncMode::Latest`]: a free-running cell, read as a fieldbus is read. The newest inputs
     /// are taken without waiting; a cycle with nothing new keeps the last inputs (the two
     /// clocks drift against each other, so some cycles see no new sample); only when nothing
@@ -126,6 +135,9 @@ impl SimBusClient {
             && self.last_stamp_ns.is_none_or(|s| sample.stamp_ns > s)
         {
             self.last_stamp_ns = Some(sample.stamp_ns);
+            if let Some(t) = self.last_fresh_at {
+                self.longest_silence = self.longest_silence.max(now.duration_since(t));
+            }
             self.last_fresh_at = Some(now);
             *inputs = sample;
             return Ok(());

@@ -503,6 +503,15 @@ pub struct SimBackend {
     /// Initial joint positions per arm, deg; absent: the simulator's home.
     #[serde(default)]
     pub initial_q_deg: Option<[[f64; NUM_JOINTS]; NUM_ARMS]>,
+    /// `bus` mode: how long the world process may go without new inputs before the cell
+    /// counts as lost (then `max_consecutive_overruns` more cycles and the controller faults),
+    /// ms. At least one control period.
+    #[serde(default = "default_lost_after_ms")]
+    pub lost_after_ms: f64,
+}
+
+fn default_lost_after_ms() -> f64 {
+    20.0
 }
 
 /// How the simulated cell runs.
@@ -919,6 +928,18 @@ impl Config {
                 &format!("backend {name:?} needs its [hal.{name}] settings"),
             ));
         }
+        if let Some(sim) = &h.sim {
+            c.positive("hal.sim.lost_after_ms", sim.lost_after_ms, 1000.0, " ms")?;
+            let period_ms = 1e3 / f64::from(self.rate_hz);
+            if sim.lost_after_ms < period_ms {
+                return Err(c.inconsistent(
+                    "hal.sim.lost_after_ms",
+                    fmt_f64(sim.lost_after_ms),
+                    format!("a control period of {} ms", fmt_f64(period_ms)),
+                    "at least one control period: the world publishes once per period",
+                ));
+            }
+        }
         if let Some(sim) = &h.sim
             && let Some(q0) = &sim.initial_q_deg
         {
@@ -1251,6 +1272,27 @@ mod tests {
         assert!(e.starts_with("test.toml: key `gains.cnn_target`"), "{e}");
         assert!(
             e.contains("median") && e.contains("`latest`") && e.contains("`mean`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_sim_bus_loss_budget_defaults_to_20_ms_and_must_cover_a_period() {
+        let shipped = Config::parse(&sim_text(), "config/sim.toml").expect("valid");
+        assert_eq!(shipped.hal.sim.as_ref().unwrap().lost_after_ms, 60.0);
+        let text = sim_text().replace("lost_after_ms = 60.0\n", "");
+        assert_ne!(text, sim_text());
+        let c = Config::parse(&text, "test.toml").expect("valid");
+        assert_eq!(c.hal.sim.as_ref().unwrap().lost_after_ms, 20.0);
+        let e = err_of(&sim_text().replace("lost_after_ms = 60.0", "lost_after_ms = 0.5"));
+        assert!(
+            e.contains("hal.sim.lost_after_ms") && e.contains("0.5"),
+            "{e}"
+        );
+        assert!(e.contains("control period of 1 ms"), "{e}");
+        let e = err_of(&sim_text().replace("lost_after_ms = 60.0", "lost_after_ms = -3.0"));
+        assert!(
+            e.contains("hal.sim.lost_after_ms") && e.contains("> 0"),
             "{e}"
         );
     }

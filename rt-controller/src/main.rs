@@ -56,7 +56,7 @@ fn main() -> anyhow::Result<()> {
         Duration::from_nanos((params.period_ns / 2).max(1)),
     )
     .context("rt-controller: opening IPC")?;
-    let bus = match config.hal.backend {
+    let (bus, bus_wait) = match config.hal.backend {
         BackendName::Sim => {
             let sim = config
                 .hal
@@ -66,14 +66,19 @@ fn main() -> anyhow::Result<()> {
             let (mode, wait) = match sim.mode {
                 // The world process runs on its own wall clock: take the newest inputs each
                 // cycle. A simulator shares the machine with everything else, so it may go
-                // silent for a few ms; 20 ms without new inputs and the cell counts as lost.
-                SimMode::Bus => (SyncMode::Latest, Duration::from_millis(20)),
+                // silent for a while; hal.sim.lost_after_ms without new inputs and the cell
+                // counts as lost.
+                SimMode::Bus => (
+                    SyncMode::Latest,
+                    Duration::from_secs_f64(sim.lost_after_ms * 1e-3),
+                ),
                 // The world process steps once per outputs: wait for the answer.
                 SimMode::Lockstep => (SyncMode::Lockstep, Duration::from_nanos(params.period_ns)),
             };
             let iox = ipc_types::node::config(args.prefix.as_deref())?;
-            SimBusClient::open(&iox, "vservo-rt-controller-bus", mode, wait)
-                .context("rt-controller: opening the sim bus")?
+            let bus = SimBusClient::open(&iox, "vservo-rt-controller-bus", mode, wait)
+                .context("rt-controller: opening the sim bus")?;
+            (bus, wait)
         }
         BackendName::Ethercat | BackendName::Canopen => {
             bail!(
@@ -112,8 +117,10 @@ fn main() -> anyhow::Result<()> {
     eprint!("rt-controller: {}", summary.to_text());
     let Runner { cell, messages, .. } = runner;
     eprintln!(
-        "rt-controller: {} HAL exchange errors, {} IPC errors",
+        "rt-controller: {} HAL exchange errors (longest sim-bus silence {:.1} ms, budget {:.1} ms), {} IPC errors",
         cell.exchange_errors,
+        cell.cell.bus().longest_silence().as_secs_f64() * 1e3,
+        bus_wait.as_secs_f64() * 1e3,
         messages.shutdown()
     );
     if let Some(path) = &args.json {

@@ -150,6 +150,58 @@ fn client_times_out_without_a_world() {
 }
 
 #[test]
+fn a_latest_mode_client_keeps_the_last_inputs_through_a_silence_and_records_its_length() {
+    let p = prefix("silence");
+    let config = ipc_types::node::config(Some(&p)).expect("config");
+    let mut bus = SimBusClient::open(
+        &config,
+        "controller",
+        SyncMode::Latest,
+        Duration::from_secs(5),
+    )
+    .expect("client");
+    // The test is the world: it publishes inputs when it likes.
+    let node = ipc_types::node::create_node("world", &config).expect("node");
+    let service =
+        ipc_types::node::open_pubsub::<BusInputs>(&node, &ipc_types::services::SIM_BUS_INPUTS)
+            .expect("service");
+    let world = ipc_types::node::publisher(&service, &ipc_types::services::SIM_BUS_INPUTS)
+        .expect("publisher");
+    let outputs = ipc_types::bus::BusOutputs::new(1, 0);
+    let mut inputs = BusInputs::new(0, 0);
+    let exchange_until_fresh = |bus: &mut SimBusClient, inputs: &mut BusInputs, stamp: u64| {
+        let end = std::time::Instant::now() + Duration::from_secs(5);
+        while inputs.stamp_ns != stamp {
+            bus.exchange(&outputs, inputs).expect("within the budget");
+            assert!(
+                std::time::Instant::now() < end,
+                "inputs {stamp} never arrived"
+            );
+            thread::sleep(Duration::from_millis(1));
+        }
+    };
+    ipc_types::node::publish(&world, &BusInputs::new(1, 1)).expect("publish");
+    exchange_until_fresh(&mut bus, &mut inputs, 1);
+    assert_eq!(
+        bus.longest_silence(),
+        Duration::ZERO,
+        "one fresh input: no silence yet"
+    );
+    thread::sleep(Duration::from_millis(40));
+    // Within the budget, a cycle with nothing new keeps the last inputs.
+    bus.exchange(&outputs, &mut inputs)
+        .expect("within the budget");
+    assert_eq!(inputs.stamp_ns, 1);
+    ipc_types::node::publish(&world, &BusInputs::new(2, 2)).expect("publish");
+    exchange_until_fresh(&mut bus, &mut inputs, 2);
+    let silence = bus.longest_silence();
+    assert!(
+        silence >= Duration::from_millis(40) && silence < Duration::from_secs(5),
+        "{silence:?}"
+    );
+}
+
+#[test]
 fn real_time_world_serves_a_latest_mode_client() {
     let p = prefix("rt");
     let stop = Arc::new(AtomicBool::new(false));

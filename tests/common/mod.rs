@@ -106,7 +106,30 @@ impl Proc {
 }
 
 impl Drop for Proc {
+    /// SIGKILL and reap. When the test is failing, the child first gets SIGTERM and a moment to
+    /// print its shutdown summary (rt-controller: faults, HAL errors; sim-world: overruns and
+    /// skipped periods), and everything it wrote goes to the test's output, so a failure on CI
+    /// says what each process saw.
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            // SAFETY: kill(2) on our own, not yet reaped, child.
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+            }
+            let end = Instant::now() + Duration::from_secs(2);
+            while Instant::now() < end && matches!(self.child.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+            let log = self.stderr();
+            eprintln!(
+                "---- {} (pid {}) wrote ----\n{log}",
+                self.name,
+                self.child.id()
+            );
+            return;
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
