@@ -17,7 +17,15 @@ pub struct HalCell<B: CellBus> {
     pub exchange_errors: u64,
     /// View calls that failed (non-finite command refused, no inputs yet).
     pub view_errors: u64,
+    /// The error that began the latest run of failed exchanges (the cause of a HAL fault),
+    /// formatted into a fixed buffer when it happened: the loop never allocates for it.
+    pub streak_error: Option<heapless::String<STREAK_ERROR_LEN>>,
+    /// The last exchange failed.
+    failing: bool,
 }
+
+/// Bytes kept of [`HalCell::streak_error`]'s text.
+pub const STREAK_ERROR_LEN: usize = 160;
 
 impl<B: CellBus> HalCell<B> {
     pub fn new(bus: B) -> Self {
@@ -25,6 +33,8 @@ impl<B: CellBus> HalCell<B> {
             cell: Cell::new(bus),
             exchange_errors: 0,
             view_errors: 0,
+            streak_error: None,
+            failing: false,
         }
     }
 
@@ -49,10 +59,19 @@ impl<B: CellBus> HalCell<B> {
 
 impl<B: CellBus> CellIo for HalCell<B> {
     fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; NUM_ARMS]) -> bool {
-        let ok = self.cell.exchange(now_ns).is_ok();
-        if !ok {
+        let result = self.cell.exchange(now_ns);
+        let ok = result.is_ok();
+        if let Err(e) = result {
             self.exchange_errors += 1;
+            if !self.failing {
+                let mut text = heapless::String::new();
+                // A text longer than the buffer is cut there: `write!` stops at the first
+                // piece that does not fit.
+                let _ = core::fmt::Write::write_fmt(&mut text, format_args!("{e:?}"));
+                self.streak_error = Some(text);
+            }
         }
+        self.failing = !ok;
         let mut errors = 0;
         for (i, mut v) in self.cell.arms().into_iter().enumerate() {
             match v.feedback() {
@@ -88,5 +107,44 @@ impl<B: CellBus> CellIo for HalCell<B> {
             }
         }
         self.view_errors += errors;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hal::{CellBus, ErrorKind};
+    use ipc_types::SCHEMA_VERSION;
+    use ipc_types::bus::{BusInputs, BusOutputs};
+
+    /// Answers each exchange with the next scripted result.
+    struct Scripted(std::vec::IntoIter<Result<(), ErrorKind>>);
+
+    impl CellBus for Scripted {
+        type Error = ErrorKind;
+        fn exchange(&mut self, _: &BusOutputs, i: &mut BusInputs) -> Result<(), ErrorKind> {
+            i.schema_version = SCHEMA_VERSION;
+            self.0.next().unwrap_or(Ok(()))
+        }
+    }
+
+    #[test]
+    fn the_error_that_began_the_latest_failing_run_is_kept() {
+        use ErrorKind::{Disconnected, Timeout};
+        let script = vec![
+            Ok(()),
+            Err(Timeout),
+            Err(Disconnected),
+            Ok(()),
+            Err(Disconnected),
+            Err(Timeout),
+        ];
+        let mut cell = HalCell::new(Scripted(script.into_iter()));
+        let mut arms = [ArmInputs::default(); NUM_ARMS];
+        let oks: Vec<bool> = (0..6).map(|t| cell.exchange(t, &mut arms)).collect();
+        assert_eq!(oks, [true, false, false, true, false, false]);
+        assert_eq!(cell.exchange_errors, 4);
+        // The second run began with Disconnected, whatever followed it.
+        assert_eq!(cell.streak_error.as_deref(), Some("Bus(Disconnected)"));
     }
 }

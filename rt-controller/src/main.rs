@@ -123,6 +123,9 @@ fn main() -> anyhow::Result<()> {
         bus_wait.as_secs_f64() * 1e3,
         messages.shutdown()
     );
+    if let Some(e) = &cell.streak_error {
+        eprintln!("rt-controller: the latest run of failed HAL exchanges began with {e}");
+    }
     if let Some(path) = &args.json {
         std::fs::write(path, summary.to_json()? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;

@@ -152,6 +152,7 @@ fn main() -> anyhow::Result<()> {
     let mut truth_seq = 0u64;
     let mut step_ns_total = 0u64;
     let mut caught_up = 0u64;
+    let mut lost = LostSamples::default();
     let truth_every = u64::from((args.rate_hz / 100).max(1));
     let end = args
         .duration
@@ -176,7 +177,10 @@ fn main() -> anyhow::Result<()> {
         let stamp_ns = monotonic_ns();
         world.sample(&mut inputs);
         inputs.stamp_ns = stamp_ns;
-        node::publish(&inputs_tx, &inputs)?;
+        // A lost frame, as on a fieldbus: the controller's loss budget judges a run of them.
+        if let Err(e) = node::publish(&inputs_tx, &inputs) {
+            lost.record("sim-bus inputs", e);
+        }
 
         if let Some(tick) = world.take_camera_tick() {
             match free_rx.try_recv() {
@@ -201,7 +205,9 @@ fn main() -> anyhow::Result<()> {
                 truth.pad_force_cell_n[a] = world.contact().pad_force_cell(a);
             }
             truth.max_height_m = world.contact().max_height_m();
-            node::publish(&truth_tx, &truth)?;
+            if let Err(e) = node::publish(&truth_tx, &truth) {
+                lost.record("truth", e);
+            }
         }
     }
     drop(job_tx);
@@ -215,8 +221,29 @@ fn main() -> anyhow::Result<()> {
         pacer.skipped(),
         step_ns_total as f64 / world.cycle().max(1) as f64 / 1e3
     );
+    if lost.count > 0 {
+        eprintln!("sim-world: {} samples could not be published", lost.count);
+    }
     drop(n);
     Ok(())
+}
+
+/// Samples the stepping loop could not publish: counted, the first and every thousandth said.
+#[derive(Default)]
+struct LostSamples {
+    count: u64,
+}
+
+impl LostSamples {
+    fn record(&mut self, what: &str, e: node::CycleError) {
+        self.count += 1;
+        if self.count % 1000 == 1 {
+            eprintln!(
+                "sim-world: a {what} sample was lost ({} so far): {e}",
+                self.count
+            );
+        }
+    }
 }
 
 /// Renders each job straight into a loaned frame sample and publishes it.
@@ -236,26 +263,65 @@ fn render_loop(
         .create()
         .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
     let mut rendered = 0u64;
+    let mut failed = 0u64;
     let mut last = vec![0u8; w * h];
     let mut last_header = FrameHeader::mono8(w as u32, h as u32, 0, 0);
     while let Ok(job) = jobs.recv() {
-        let mut sample = publisher
-            .loan_slice_uninit(w * h)
-            .map_err(|e| anyhow::anyhow!("loaning a frame: {e:?}"))?;
-        let frozen = FROZEN.load(Ordering::Relaxed) && rendered > 0;
-        if !frozen {
-            last_header = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
-            camera.render(&job.cloth, &job.pads, job.seq, &mut last);
-            rendered += 1;
+        // A camera that cannot deliver a frame drops it; the plant goes on stepping (the
+        // stepping loop never waits on this thread). Said on the first failure and every
+        // thousandth after it.
+        match render_one(
+            &publisher,
+            &mut camera,
+            &job,
+            &mut last,
+            &mut last_header,
+            rendered,
+        ) {
+            Ok(new) => rendered += u64::from(new),
+            Err(e) => {
+                failed += 1;
+                if failed % 1000 == 1 {
+                    eprintln!(
+                        "sim-world: camera frame {} dropped ({failed} so far): {e}",
+                        job.seq
+                    );
+                }
+            }
         }
-        *sample.user_header_mut() = last_header;
-        sample
-            .write_from_slice(&last)
-            .send()
-            .map_err(|e| anyhow::anyhow!("sending a frame: {e:?}"))?;
         if free.send(job).is_err() {
             break;
         }
     }
+    if failed > 0 {
+        eprintln!("sim-world: {failed} camera frames could not be published");
+    }
     Ok(rendered)
+}
+
+/// Renders `job` (or repeats the last frame while the camera is frozen) into a loaned sample
+/// and publishes it; true when it rendered a new frame.
+fn render_one(
+    publisher: &iceoryx2::port::publisher::Publisher<node::Svc, [u8], FrameHeader>,
+    camera: &mut Camera,
+    job: &RenderJob,
+    last: &mut [u8],
+    last_header: &mut FrameHeader,
+    rendered: u64,
+) -> anyhow::Result<bool> {
+    let (w, h) = (camera.params().width_px, camera.params().height_px);
+    let mut sample = publisher
+        .loan_slice_uninit(w * h)
+        .map_err(|e| anyhow::anyhow!("loaning a frame: {e:?}"))?;
+    let frozen = FROZEN.load(Ordering::Relaxed) && rendered > 0;
+    if !frozen {
+        *last_header = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
+        camera.render(&job.cloth, &job.pads, job.seq, last);
+    }
+    *sample.user_header_mut() = *last_header;
+    sample
+        .write_from_slice(last)
+        .send()
+        .map_err(|e| anyhow::anyhow!("sending a frame: {e:?}"))?;
+    Ok(!frozen)
 }
