@@ -535,8 +535,11 @@ def episode_batches(d: ds.Dataset, episodes: np.ndarray, per_batch: int, identit
 
 def train(args) -> None:
     torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    np.random.seed(args.seed)
+    # --seed draws the validation split (and so the normalisation); --init-seed the weights'
+    # initialisation, the batch order and the augmentation noise.
+    init_seed = args.seed if args.init_seed is None else args.init_seed
+    torch.manual_seed(init_seed)
+    np.random.seed(init_seed)
     use_ft = not args.no_ft
     t0 = time.time()
     d = ds.load_many(args.data, args.label)
@@ -587,7 +590,7 @@ def train(args) -> None:
     os.makedirs(args.out, exist_ok=True)
     history = []
     best = (float("inf"), None)
-    rng = np.random.default_rng(args.seed)
+    rng = np.random.default_rng(init_seed)
     deadline = t0 + args.max_minutes * 60.0 if args.max_minutes > 0 else float("inf")
     # Episode batches: the captures of a few press-down episodes are encoded once and every ordered
     # pair among them is formed on the pooled features (GAP is linear, so this is the same network):
@@ -852,7 +855,8 @@ def main() -> None:
     t.add_argument("--loss-weights", type=float, nargs=4, default=[1.0, 1.0, 1.0, 1.0], metavar=("ALPHA", "BETA", "GAMMA", "EPSILON"))
     t.add_argument("--algorithm1-pairs-only", dest="all_pairs", action="store_false", help="train on Algorithm 1's 4 pairs per press only (default: all 20 ordered pairs of the 5 captures)")
     t.add_argument("--val-frac", type=float, default=0.15)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=0, help="the validation split's draw (and the initialisation's, unless --init-seed)")
+    t.add_argument("--init-seed", type=int, default=None, help="the initialisation, batch order and augmentation draw (default: --seed): another network on the same split and normalisation, e.g. an ensemble member")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--collect-cmd", default="", help="the `vservo collect` command(s) that made the data, for metrics.json")
     t.add_argument("--episode-batch", type=int, default=8, help="press-down episodes per batch, each capture encoded once for all its pairs (0: batches of --batch pairs)")
