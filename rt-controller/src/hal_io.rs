@@ -2,7 +2,7 @@
 //! through the per-arm [`DriveGroup`] / [`ForceTorqueSensor`] views, commands and power
 //! requests staged through the same views.
 
-use hal::cell::Cell;
+use hal::cell::{Cell, CellError};
 use hal::{CellBus, DriveGroup, ForceTorqueSensor, PowerRequest};
 use ipc_types::NUM_ARMS;
 
@@ -18,14 +18,11 @@ pub struct HalCell<B: CellBus> {
     /// View calls that failed (non-finite command refused, no inputs yet).
     pub view_errors: u64,
     /// The error that began the latest run of failed exchanges (the cause of a HAL fault),
-    /// formatted into a fixed buffer when it happened: the loop never allocates for it.
-    pub streak_error: Option<heapless::String<STREAK_ERROR_LEN>>,
+    /// kept as the value itself: the loop neither formats nor allocates for it.
+    pub streak_error: Option<CellError<B::Error>>,
     /// The last exchange failed.
     failing: bool,
 }
-
-/// Bytes kept of [`HalCell::streak_error`]'s text.
-pub const STREAK_ERROR_LEN: usize = 160;
 
 impl<B: CellBus> HalCell<B> {
     pub fn new(bus: B) -> Self {
@@ -64,11 +61,7 @@ impl<B: CellBus> CellIo for HalCell<B> {
         if let Err(e) = result {
             self.exchange_errors += 1;
             if !self.failing {
-                let mut text = heapless::String::new();
-                // A text longer than the buffer is cut there: `write!` stops at the first
-                // piece that does not fit.
-                let _ = core::fmt::Write::write_fmt(&mut text, format_args!("{e:?}"));
-                self.streak_error = Some(text);
+                self.streak_error = Some(e);
             }
         }
         self.failing = !ok;
@@ -145,6 +138,7 @@ mod tests {
         assert_eq!(oks, [true, false, false, true, false, false]);
         assert_eq!(cell.exchange_errors, 4);
         // The second run began with Disconnected, whatever followed it.
-        assert_eq!(cell.streak_error.as_deref(), Some("Bus(Disconnected)"));
+        let text = cell.streak_error.map(|e| format!("{e:?}"));
+        assert_eq!(text.as_deref(), Some("Bus(Disconnected)"));
     }
 }

@@ -124,7 +124,7 @@ fn main() -> anyhow::Result<()> {
         messages.shutdown()
     );
     if let Some(e) = &cell.streak_error {
-        eprintln!("rt-controller: the latest run of failed HAL exchanges began with {e}");
+        eprintln!("rt-controller: the latest run of failed HAL exchanges began with {e:?}");
     }
     if let Some(path) = &args.json {
         std::fs::write(path, summary.to_json()? + "\n")

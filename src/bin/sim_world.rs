@@ -228,14 +228,14 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Samples the stepping loop could not publish: counted, the first and every thousandth said.
+/// Samples that could not be published: counted, the first and every thousandth said.
 #[derive(Default)]
 struct LostSamples {
     count: u64,
 }
 
 impl LostSamples {
-    fn record(&mut self, what: &str, e: node::CycleError) {
+    fn record(&mut self, what: &str, e: impl std::fmt::Display) {
         self.count += 1;
         if self.count % 1000 == 1 {
             eprintln!(
@@ -263,13 +263,12 @@ fn render_loop(
         .create()
         .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
     let mut rendered = 0u64;
-    let mut failed = 0u64;
+    let mut failed = LostSamples::default();
     let mut last = vec![0u8; w * h];
     let mut last_header = FrameHeader::mono8(w as u32, h as u32, 0, 0);
     while let Ok(job) = jobs.recv() {
         // A camera that cannot deliver a frame drops it; the plant goes on stepping (the
-        // stepping loop never waits on this thread). Said on the first failure and every
-        // thousandth after it.
+        // stepping loop never waits on this thread).
         match render_one(
             &publisher,
             &mut camera,
@@ -279,22 +278,17 @@ fn render_loop(
             rendered,
         ) {
             Ok(new) => rendered += u64::from(new),
-            Err(e) => {
-                failed += 1;
-                if failed % 1000 == 1 {
-                    eprintln!(
-                        "sim-world: camera frame {} dropped ({failed} so far): {e}",
-                        job.seq
-                    );
-                }
-            }
+            Err(e) => failed.record("camera frame", e),
         }
         if free.send(job).is_err() {
             break;
         }
     }
-    if failed > 0 {
-        eprintln!("sim-world: {failed} camera frames could not be published");
+    if failed.count > 0 {
+        eprintln!(
+            "sim-world: {} camera frames could not be published",
+            failed.count
+        );
     }
     Ok(rendered)
 }
