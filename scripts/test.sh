@@ -11,16 +11,44 @@ if ! need_cmd cargo; then
     exit 1
 fi
 
-# Nothing beyond the Rust toolchain is needed today: iceoryx2 needs no system library, tract is
-# pure Rust, the perception tests use recorded onnxruntime/PyTorch fixtures, and the multi-process
-# tests start this workspace's own binaries. (SOEM's cmake/libclang-dev are needed only with
-# hal's `ethercat` feature, which the suite does not build.)
+# System packages: SOEM (the EtherCAT master, built by ethercat-soem-sys for the EtherCAT tests
+# and rt-controller's `ethercat` feature) needs cmake and libclang-dev; the EtherCAT tests put a
+# veth pair in a network namespace with iproute2's `ip`. Installed with apt-get when missing.
+# Nothing else: iceoryx2 needs no system library, tract is pure Rust, the perception tests use
+# recorded onnxruntime/PyTorch fixtures, and the multi-process tests start this workspace's
+# own binaries.
+missing=()
+need_cmd cmake || missing+=(cmake)
+compgen -G "/usr/lib/llvm-*/lib/libclang.so" >/dev/null || missing+=(libclang-dev)
+need_cmd ip || missing+=(iproute2)
+if [ ${#missing[@]} -gt 0 ]; then
+    if need_cmd apt-get && [ "$(id -u)" = 0 ]; then
+        echo "installing ${missing[*]} (apt-get)" >&2
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${missing[@]}" >/dev/null \
+            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${missing[@]}" >/dev/null; } \
+            || { echo "missing: ${missing[*]} (apt-get install failed)" >&2; exit 1; }
+    else
+        echo "missing: ${missing[*]} — install them (Debian: apt-get install ${missing[*]})" >&2
+        exit 1
+    fi
+fi
+# The EtherCAT tests need a network namespace (root). Where one can be made they must run.
+probe="vservo-probe-$$"
+if ip netns add "$probe" 2>/dev/null; then
+    ip netns del "$probe"
+    export VSERVO_REQUIRE_ETHERCAT=1
+else
+    echo "note: no network namespaces here (needs root): the EtherCAT veth tests will skip" >&2
+fi
 
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 set -x
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
-# The multi-process tests start the real binaries: build them first.
-cargo build --workspace --bins
-cargo test --workspace
+cargo clippy -p rt-controller --features ethercat --bins -- -D warnings
+# The multi-process tests start the real binaries: build them first, rt-controller with its
+# EtherCAT backend for tests/ethercat_processes.rs (the same features for the tests, or cargo
+# would rebuild the binary without it).
+cargo build --workspace --bins --features rt-controller/ethercat
+cargo test --workspace --features rt-controller/ethercat
 cargo bench --workspace --no-run

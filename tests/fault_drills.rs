@@ -6,7 +6,7 @@ mod common;
 use common::cell::Seat;
 use common::{Proc, unique_prefix};
 use hal::kinematics::pose_delta;
-use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, Pose, PoseCorrection, ServoLaw};
+use ipc_types::{CommandKind, ControllerMode, Pose, PoseCorrection, ServoLaw};
 use std::time::Duration;
 
 const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml");
@@ -86,38 +86,15 @@ fn a_killed_controller_leaves_the_arms_stopped_by_the_drive_watchdog_and_restart
         "arm A never moved toward its goal"
     );
     ctl.kill();
-    // The drives' watchdog (100 cycles) stops them; give it a generous second.
-    std::thread::sleep(Duration::from_secs(1));
-    seat.poll();
-    let a = seat.truth.unwrap();
-    std::thread::sleep(Duration::from_millis(500));
-    seat.poll();
+    // The drives' watchdog (100 cycles) stops them.
+    seat.assert_arms_stopped_without_controller();
     let b = seat.truth.unwrap();
-    assert!(b.stamp_ns > a.stamp_ns, "the world stopped publishing");
-    for arm in 0..NUM_ARMS {
-        let d = pose_delta(&a.flange_pose_base[arm], &b.flange_pose_base[arm]);
-        let moved_um = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * 1e6;
-        assert!(
-            moved_um < 1.0,
-            "arm {arm} still moving {moved_um} um per 0.5 s after the controller died"
-        );
-    }
     // The arms did not reach the goal: they stopped where the controller left them.
     assert!(pose_delta(&b.flange_pose_base[0], &goal[0])[0].abs() > 0.1e-3);
 
     let cycles_before = seat.status.unwrap().cycles;
     let _ctl2 = controller(&prefix);
-    assert!(
-        seat.wait(UP, |s| s
-            .status
-            .is_some_and(|st| st.cycles < cycles_before && st.cycles > 10)),
-        "no status from the restarted controller"
-    );
-    assert_eq!(
-        seat.mode(),
-        Some(ControllerMode::Idle),
-        "a restarted controller must come up idle"
-    );
+    seat.assert_restarted_idle(cycles_before, UP);
 }
 
 #[test]

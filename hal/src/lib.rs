@@ -31,11 +31,14 @@
 //! - [`cell`]: [`cell::Cell`], the process image over any [`CellBus`], with per-arm views that
 //!   implement [`DriveGroup`] and [`ForceTorqueSensor`].
 //! - [`conformance`]: the trait contracts as checks, run against every backend's tests.
+//! - [`ethercat`]: the cell's EtherCAT slaves and their PDOs; with feature `ethercat` the
+//!   SOEM master, [`ethercat::master::EthercatBus`].
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
 pub mod cell;
 pub mod cia402;
 pub mod conformance;
+pub mod ethercat;
 pub mod kinematics;
 #[cfg(feature = "sim-bus")]
 pub mod sim_bus;

@@ -522,16 +522,69 @@ pub enum SimMode {
     Bus,
 }
 
-/// EtherCAT master settings (implemented by a later issue).
+/// EtherCAT master settings (`hal::ethercat::master`, SOEM; the binary needs the `ethercat`
+/// feature). Every field but the interface defaults to the simulator's cell.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EthercatBackend {
     pub interface: String,
-    /// Slave positions of arm A's six drives, arm B's six drives.
+    /// Slave positions (1-based, wire order) of arm A's six drives, arm B's six drives;
+    /// absent: 1..=6 and 7..=12.
     #[serde(default)]
     pub drive_positions: Option<[[u16; NUM_JOINTS]; NUM_ARMS]>,
+    /// Slave positions of the two force/torque sensors; absent: 13 and 14.
     #[serde(default)]
     pub ft_positions: Option<[u16; NUM_ARMS]>,
+    /// `[vendor id, product code]` every drive must report; absent: the simulator's.
+    #[serde(default)]
+    pub drive_identity: Option<[u32; 2]>,
+    /// `[vendor id, product code]` every sensor must report; absent: the simulator's.
+    #[serde(default)]
+    pub ft_identity: Option<[u32; 2]>,
+    /// Encoder counts per joint revolution (the drives' position and velocity unit).
+    #[serde(default = "default_counts_per_rev")]
+    pub counts_per_rev: f64,
+    /// Sensor counts per newton and per newton metre.
+    #[serde(default = "default_ft_counts")]
+    pub ft_counts_per_force: f64,
+    #[serde(default = "default_ft_counts")]
+    pub ft_counts_per_torque: f64,
+    /// How long one exchange waits for its frame, us; less than a control period.
+    #[serde(default = "default_receive_timeout_us")]
+    pub receive_timeout_us: f64,
+}
+
+fn default_counts_per_rev() -> f64 {
+    f64::from(1u32 << 20)
+}
+
+fn default_ft_counts() -> f64 {
+    1.0e6
+}
+
+fn default_receive_timeout_us() -> f64 {
+    500.0
+}
+
+impl EthercatBackend {
+    /// The drive positions, defaults filled in.
+    pub fn drive_positions(&self) -> [[u16; NUM_JOINTS]; NUM_ARMS] {
+        self.drive_positions.unwrap_or_else(|| {
+            let mut p = [[0u16; NUM_JOINTS]; NUM_ARMS];
+            for (a, arm) in p.iter_mut().enumerate() {
+                for (j, v) in arm.iter_mut().enumerate() {
+                    *v = (a * NUM_JOINTS + j + 1) as u16;
+                }
+            }
+            p
+        })
+    }
+
+    /// The sensor positions, defaults filled in.
+    pub fn ft_positions(&self) -> [u16; NUM_ARMS] {
+        let n = (NUM_ARMS * NUM_JOINTS) as u16;
+        self.ft_positions.unwrap_or([n + 1, n + 2])
+    }
 }
 
 /// CANopen master settings (implemented by a later issue).
@@ -956,15 +1009,8 @@ impl Config {
                 }
             }
         }
-        if let Some(e) = &h.ethercat
-            && e.interface.is_empty()
-        {
-            return Err(ConfigError::OutOfRange {
-                file: file.to_owned(),
-                path: "hal.ethercat.interface".to_owned(),
-                value: "\"\"".to_owned(),
-                expected: "a network interface name".to_owned(),
-            });
+        if let Some(e) = &h.ethercat {
+            self.validate_ethercat(&c, e)?;
         }
         if let Some(e) = &h.canopen
             && e.interface.is_empty()
@@ -976,6 +1022,80 @@ impl Config {
                 expected: "a CAN interface name".to_owned(),
             });
         }
+        Ok(())
+    }
+
+    fn validate_ethercat(&self, c: &Checker<'_>, e: &EthercatBackend) -> Result<(), ConfigError> {
+        if e.interface.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                file: c.file.to_owned(),
+                path: "hal.ethercat.interface".to_owned(),
+                value: "\"\"".to_owned(),
+                expected: "a network interface name".to_owned(),
+            });
+        }
+        let n = NUM_ARMS * NUM_JOINTS + NUM_ARMS;
+        let mut seen = vec![None::<String>; n + 1];
+        let drives = e.drive_positions();
+        let named = drives
+            .iter()
+            .enumerate()
+            .flat_map(|(a, arm)| {
+                arm.iter()
+                    .enumerate()
+                    .map(move |(j, p)| (format!("hal.ethercat.drive_positions[{a}][{j}]"), *p))
+            })
+            .chain(
+                e.ft_positions()
+                    .into_iter()
+                    .enumerate()
+                    .map(|(a, p)| (format!("hal.ethercat.ft_positions[{a}]"), p)),
+            );
+        for (path, p) in named {
+            let i = usize::from(p);
+            if i == 0 || i > n {
+                return Err(ConfigError::OutOfRange {
+                    file: c.file.to_owned(),
+                    path,
+                    value: p.to_string(),
+                    expected: format!("a slave position in 1..={n}"),
+                });
+            }
+            if let Some(first) = &seen[i] {
+                return Err(c.inconsistent(
+                    &path,
+                    p.to_string(),
+                    format!("{first} = {p}"),
+                    "every device on its own slave position",
+                ));
+            }
+            seen[i] = Some(path);
+        }
+        c.positive(
+            "hal.ethercat.counts_per_rev",
+            e.counts_per_rev,
+            1e12,
+            " counts",
+        )?;
+        c.positive(
+            "hal.ethercat.ft_counts_per_force",
+            e.ft_counts_per_force,
+            1e12,
+            " counts/N",
+        )?;
+        c.positive(
+            "hal.ethercat.ft_counts_per_torque",
+            e.ft_counts_per_torque,
+            1e12,
+            " counts/N m",
+        )?;
+        let period_us = 1e6 / f64::from(self.rate_hz);
+        c.positive(
+            "hal.ethercat.receive_timeout_us",
+            e.receive_timeout_us,
+            period_us,
+            " us (one control period)",
+        )?;
         Ok(())
     }
 
@@ -1393,6 +1513,40 @@ mod tests {
         let e = err_of(&text);
         assert!(e.contains("key `hal.backend` = \"ethercat\""), "{e}");
         assert!(e.contains("needs its [hal.ethercat] settings"), "{e}");
+    }
+
+    fn ethercat_text(section: &str) -> String {
+        sim_text().replace("backend = \"sim\"", "backend = \"ethercat\"")
+            + "\n[hal.ethercat]\n"
+            + section
+    }
+
+    #[test]
+    fn an_ethercat_section_takes_the_simulators_layout_by_default() {
+        let c =
+            Config::parse(&ethercat_text("interface = \"ecm0\"\n"), "test.toml").expect("valid");
+        let e = c.hal.ethercat.as_ref().expect("section");
+        assert_eq!(e.drive_positions()[1][5], 12);
+        assert_eq!(e.ft_positions(), [13, 14]);
+        assert_eq!(e.receive_timeout_us, 500.0);
+    }
+
+    #[test]
+    fn ethercat_positions_and_timeouts_are_checked() {
+        let e = err_of(&ethercat_text(
+            "interface = \"ecm0\"\nft_positions = [13, 3]\n",
+        ));
+        assert!(e.contains("hal.ethercat.ft_positions[1]"), "{e}");
+        assert!(e.contains("hal.ethercat.drive_positions[0][2] = 3"), "{e}");
+        let e = err_of(&ethercat_text(
+            "interface = \"ecm0\"\nft_positions = [13, 15]\n",
+        ));
+        assert!(e.contains("a slave position in 1..=14"), "{e}");
+        let e = err_of(&ethercat_text(
+            "interface = \"ecm0\"\nreceive_timeout_us = 5000.0\n",
+        ));
+        assert!(e.contains("hal.ethercat.receive_timeout_us"), "{e}");
+        assert!(e.contains("one control period"), "{e}");
     }
 
     #[test]

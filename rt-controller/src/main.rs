@@ -11,6 +11,7 @@
 
 use anyhow::{Context, bail};
 use clap::Parser;
+use hal::CellBus;
 use hal::sim_bus::{SimBusClient, SyncMode};
 use rt_controller::config::{BackendName, Config, SimMode};
 use rt_controller::controller::Controller;
@@ -18,6 +19,7 @@ use rt_controller::hal_io::HalCell;
 use rt_controller::ipc_thread::ThreadedIpc;
 use rt_controller::runner::{self, MonotonicClock, NoHook, RunLimits, Runner};
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 #[derive(Debug, Parser)]
@@ -46,17 +48,17 @@ fn main() -> anyhow::Result<()> {
     }
     // Everything is checked before any port opens or any drive is enabled.
     let config = Config::load(&args.config)?;
-    let params = config.params();
+    let period_ns = config.params().period_ns;
     let stop = ipc_types::node::install_stop_handlers();
 
     // The endpoint lives on a helper thread: iceoryx2 0.10 allocates per loaned sample, and
     // the hard loop only touches wait-free mailboxes (rt_controller::ipc_thread).
     let ipc = ThreadedIpc::start(
         args.prefix.clone(),
-        Duration::from_nanos((params.period_ns / 2).max(1)),
+        Duration::from_nanos((period_ns / 2).max(1)),
     )
     .context("rt-controller: opening IPC")?;
-    let (bus, bus_wait) = match config.hal.backend {
+    match config.hal.backend {
         BackendName::Sim => {
             let sim = config
                 .hal
@@ -73,21 +75,64 @@ fn main() -> anyhow::Result<()> {
                     Duration::from_secs_f64(sim.lost_after_ms * 1e-3),
                 ),
                 // The world process steps once per outputs: wait for the answer.
-                SimMode::Lockstep => (SyncMode::Lockstep, Duration::from_nanos(params.period_ns)),
+                SimMode::Lockstep => (SyncMode::Lockstep, Duration::from_nanos(period_ns)),
             };
             let iox = ipc_types::node::config(args.prefix.as_deref())?;
             let bus = SimBusClient::open(&iox, "vservo-rt-controller-bus", mode, wait)
                 .context("rt-controller: opening the sim bus")?;
-            (bus, wait)
+            run(&args, &config, ipc, stop, bus, |bus| {
+                format!(
+                    "longest sim-bus silence {:.1} ms, budget {:.1} ms",
+                    bus.longest_silence().as_secs_f64() * 1e3,
+                    wait.as_secs_f64() * 1e3
+                )
+            })
         }
-        BackendName::Ethercat | BackendName::Canopen => {
-            bail!(
-                "{}: hal.backend = {:?} is not built into this binary yet; expected \"sim\"",
-                args.config.display(),
-                config.hal.backend
-            )
+        #[cfg(feature = "ethercat")]
+        BackendName::Ethercat => {
+            let e = config
+                .hal
+                .ethercat
+                .as_ref()
+                .context("hal.ethercat is required with backend = \"ethercat\"")?;
+            let bus = ethercat::open(e).with_context(|| {
+                format!(
+                    "rt-controller: {}: bringing the EtherCAT segment on {:?} to OP",
+                    args.config.display(),
+                    e.interface
+                )
+            })?;
+            eprintln!(
+                "rt-controller: EtherCAT on {:?}: {} slaves in OP, working counter {}",
+                e.interface,
+                ipc_types::NUM_ARMS * (ipc_types::NUM_JOINTS + 1),
+                bus.expected_wkc()
+            );
+            run(&args, &config, ipc, stop, bus, |_| "EtherCAT".to_owned())
         }
-    };
+        #[cfg(not(feature = "ethercat"))]
+        BackendName::Ethercat => bail!(
+            "{}: hal.backend = \"ethercat\" needs an rt-controller built with the `ethercat` feature (SOEM; cmake and libclang-dev): cargo build --release -p rt-controller --features ethercat",
+            args.config.display()
+        ),
+        BackendName::Canopen => bail!(
+            "{}: hal.backend = \"canopen\" is not built into this binary yet; expected \"sim\" or \"ethercat\"",
+            args.config.display()
+        ),
+    }
+}
+
+/// Applies the real-time settings and runs the loop over `bus` until stopped; `describe`
+/// adds the backend's own figures to the shutdown line.
+fn run<B: CellBus>(
+    args: &Args,
+    config: &Config,
+    ipc: ThreadedIpc,
+    stop: &'static AtomicBool,
+    bus: B,
+    describe: impl Fn(&B) -> String,
+) -> anyhow::Result<()> {
+    let params = config.params();
     eprintln!(
         "rt-controller: {} at {} Hz, schema version {}",
         args.config.display(),
@@ -117,10 +162,9 @@ fn main() -> anyhow::Result<()> {
     eprint!("rt-controller: {}", summary.to_text());
     let Runner { cell, messages, .. } = runner;
     eprintln!(
-        "rt-controller: {} HAL exchange errors (longest sim-bus silence {:.1} ms, budget {:.1} ms), {} IPC errors",
+        "rt-controller: {} HAL exchange errors ({}), {} IPC errors",
         cell.exchange_errors,
-        cell.cell.bus().longest_silence().as_secs_f64() * 1e3,
-        bus_wait.as_secs_f64() * 1e3,
+        describe(cell.cell.bus()),
         messages.shutdown()
     );
     if let Some(e) = &cell.streak_error {
@@ -131,4 +175,39 @@ fn main() -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The EtherCAT backend from its configuration.
+#[cfg(feature = "ethercat")]
+mod ethercat {
+    use hal::ethercat::master::{EthercatBus, EthercatError, Layout, MasterConfig};
+    use hal::ethercat::{Scaling, SlaveIdentity};
+    use rt_controller::config::EthercatBackend;
+    use std::time::Duration;
+
+    fn identity(v: Option<[u32; 2]>, default: SlaveIdentity) -> SlaveIdentity {
+        v.map_or(default, |[vendor_id, product_code]| SlaveIdentity {
+            vendor_id,
+            product_code,
+        })
+    }
+
+    pub fn open(e: &EthercatBackend) -> Result<EthercatBus, EthercatError> {
+        EthercatBus::open(MasterConfig {
+            interface: e.interface.clone(),
+            layout: Layout {
+                drive_positions: e.drive_positions(),
+                ft_positions: e.ft_positions(),
+                drive_identity: identity(e.drive_identity, SlaveIdentity::SIM_DRIVE),
+                ft_identity: identity(e.ft_identity, SlaveIdentity::SIM_FT),
+            },
+            scaling: Scaling {
+                counts_per_rev: e.counts_per_rev,
+                counts_per_force: e.ft_counts_per_force,
+                counts_per_torque: e.ft_counts_per_torque,
+            },
+            receive_timeout: Duration::from_secs_f64(e.receive_timeout_us * 1e-6),
+            state_timeout: Duration::from_secs(5),
+        })
+    }
 }

@@ -20,6 +20,8 @@
 //! - [`drive`]: a CiA 402 servo drive in cyclic synchronous velocity mode (lag, saturation,
 //!   encoder, watchdog, limit faults).
 //! - [`ft`]: a 6-axis force/torque sensor (bias, noise, saturation, status word).
+//! - [`ethercat`]: the cell as an EtherCAT segment, an emulator of its slaves that answers a
+//!   real master (SOEM) on a raw socket.
 //! - [`contact`]: the seam between world and fabric ([`contact::ContactModel`]), with a cheap
 //!   spring stand-in; [`cloth`] is the full fabric.
 //! - [`world`]: arms + drives + sensors + fabric, stepped one control period at a time; the
@@ -50,6 +52,7 @@ pub mod cloth;
 pub mod collect;
 pub mod contact;
 pub mod drive;
+pub mod ethercat;
 pub mod ft;
 pub mod lockstep;
 pub mod pacing;

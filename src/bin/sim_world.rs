@@ -6,6 +6,11 @@
 //! render thread (never in the stepping loop) straight into a loaned shared-memory frame, and
 //! at 100 Hz it publishes the ground truth (`SimTruth`) that only a simulator has.
 //!
+//! With `--ethercat IFACE` the controller's side is an EtherCAT segment instead: the cell's
+//! slaves are emulated (`sim_hal::ethercat`) on a raw socket on IFACE, answering a real
+//! master's frames (rt-controller with `hal.backend = "ethercat"`, SOEM), and the world takes
+//! the outputs the master wrote and puts its inputs into the slaves' TxPDOs every period.
+//!
 //! SIGUSR1 toggles a camera freeze (the last frame repeated, header and all): a fault drill.
 //!
 //! Stamps are `CLOCK_MONOTONIC` nanoseconds read when the inputs are sampled, as a real drive
@@ -16,16 +21,19 @@
 
 use anyhow::{Context, bail};
 use clap::Parser;
+use hal::ethercat::Scaling;
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::node;
 use ipc_types::services::{CAMERA_FRAME, SIM_BUS_INPUTS, SIM_BUS_OUTPUTS, SIM_TRUTH};
 use ipc_types::{FrameHeader, SimTruth};
 use sim_hal::camera::{Camera, CameraParams};
 use sim_hal::cloth::{Cloth, PadPose};
+use sim_hal::ethercat::socket::RawSocket;
+use sim_hal::ethercat::{Segment, SharedSegment, lock, serve};
 use sim_hal::pacing::Pacer;
 use sim_hal::world::{World, WorldConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 #[derive(Debug, Parser)]
@@ -50,6 +58,61 @@ struct Args {
     /// Cycles without outputs before a drive's watchdog faults it.
     #[arg(long, default_value_t = 100)]
     watchdog_cycles: u32,
+    /// Serve the cell as an EtherCAT segment on this interface (a raw socket: needs
+    /// CAP_NET_RAW) instead of the iceoryx2 sim bus.
+    #[arg(long, value_name = "IFACE")]
+    ethercat: Option<String>,
+}
+
+/// Where the controller's outputs come from and its inputs go.
+enum ControllerSide {
+    SimBus {
+        outputs_rx: node::Subscriber<BusOutputs>,
+        inputs_tx: node::Publisher<BusInputs>,
+        _services: (node::PubSub<BusOutputs>, node::PubSub<BusInputs>),
+    },
+    Ethercat {
+        segment: SharedSegment,
+        server: std::thread::JoinHandle<anyhow::Result<u64>>,
+        /// Set when the stepping loop ends: the server stops with it.
+        halt: Arc<AtomicBool>,
+        epoch: std::time::Instant,
+    },
+}
+
+/// Starts the EtherCAT segment's frame server on `iface`, at a real-time priority above the
+/// stepping loop's when permitted (a real slave answers in hardware).
+fn start_ethercat(iface: &str) -> anyhow::Result<ControllerSide> {
+    let socket = RawSocket::open(iface)?;
+    let halt = Arc::new(AtomicBool::new(false));
+    let server_halt = Arc::clone(&halt);
+    let segment: SharedSegment = Arc::new(Mutex::new(Segment::cell(Scaling::default())));
+    let epoch = std::time::Instant::now();
+    let shared = Arc::clone(&segment);
+    let server = std::thread::Builder::new()
+        .name("ethercat".into())
+        .spawn(move || {
+            let param = libc::sched_param { sched_priority: 75 };
+            // SAFETY: a valid sched_param for the calling thread.
+            if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+                eprintln!(
+                    "sim-world: EtherCAT server without SCHED_FIFO: {}",
+                    std::io::Error::last_os_error()
+                );
+            }
+            serve(&socket, &shared, epoch, &server_halt).context("answering EtherCAT frames")
+        })
+        .context("starting the EtherCAT server thread")?;
+    eprintln!(
+        "sim-world: EtherCAT segment of {} slaves on {iface}",
+        lock(&segment).slaves().len()
+    );
+    Ok(ControllerSide::Ethercat {
+        segment,
+        server,
+        halt,
+        epoch,
+    })
 }
 
 /// Skipped periods simulated at the next tick, at most.
@@ -107,12 +170,20 @@ fn main() -> anyhow::Result<()> {
 
     let config = node::config(args.prefix.as_deref())?;
     let n = node::create_node("vservo-sim-world", &config)?;
-    let outputs_service = node::open_pubsub::<BusOutputs>(&n, &SIM_BUS_OUTPUTS)?;
-    let inputs_service = node::open_pubsub::<BusInputs>(&n, &SIM_BUS_INPUTS)?;
     let truth_service = node::open_pubsub::<SimTruth>(&n, &SIM_TRUTH)?;
-    let outputs_rx = node::subscriber(&outputs_service, &SIM_BUS_OUTPUTS, 1)?;
-    let inputs_tx = node::publisher(&inputs_service, &SIM_BUS_INPUTS)?;
     let truth_tx = node::publisher(&truth_service, &SIM_TRUTH)?;
+    let side = match &args.ethercat {
+        Some(iface) => start_ethercat(iface)?,
+        None => {
+            let outputs_service = node::open_pubsub::<BusOutputs>(&n, &SIM_BUS_OUTPUTS)?;
+            let inputs_service = node::open_pubsub::<BusInputs>(&n, &SIM_BUS_INPUTS)?;
+            ControllerSide::SimBus {
+                outputs_rx: node::subscriber(&outputs_service, &SIM_BUS_OUTPUTS, 1)?,
+                inputs_tx: node::publisher(&inputs_service, &SIM_BUS_INPUTS)?,
+                _services: (outputs_service, inputs_service),
+            }
+        }
+    };
 
     // Two fabric copies circulate between the stepping loop and the render thread, so a frame
     // costs a copy into an existing buffer, never an allocation.
@@ -164,7 +235,12 @@ fn main() -> anyhow::Result<()> {
 
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
         let tick = pacer.wait();
-        let outputs = node::newest(&outputs_rx, 4)?;
+        let outputs = match &side {
+            ControllerSide::SimBus { outputs_rx, .. } => node::newest(outputs_rx, 4)?,
+            ControllerSide::Ethercat { segment, epoch, .. } => {
+                lock(segment).take_outputs(epoch.elapsed().as_nanos() as u64)
+            }
+        };
         // The plant does not pause while its simulator is descheduled: periods the pacer had
         // to skip are simulated now, bounded so a starved machine cannot spiral.
         let steps = 1 + tick.skipped.min(MAX_CATCH_UP);
@@ -177,9 +253,18 @@ fn main() -> anyhow::Result<()> {
         let stamp_ns = monotonic_ns();
         world.sample(&mut inputs);
         inputs.stamp_ns = stamp_ns;
-        // A lost frame, as on a fieldbus: the controller's loss budget judges a run of them.
-        if let Err(e) = node::publish(&inputs_tx, &inputs) {
-            lost.record("sim-bus inputs", e);
+        match &side {
+            // A lost frame, as on a fieldbus: the controller's loss budget judges a run of them.
+            ControllerSide::SimBus { inputs_tx, .. } => {
+                if let Err(e) = node::publish(inputs_tx, &inputs) {
+                    lost.record("sim-bus inputs", e);
+                }
+            }
+            ControllerSide::Ethercat { segment, epoch, .. } => {
+                let mut s = lock(segment);
+                s.set_inputs(&inputs);
+                s.tick(epoch.elapsed().as_nanos() as u64);
+            }
         }
 
         if let Some(tick) = world.take_camera_tick() {
@@ -223,6 +308,23 @@ fn main() -> anyhow::Result<()> {
     );
     if lost.count > 0 {
         eprintln!("sim-world: {} samples could not be published", lost.count);
+    }
+    if let ControllerSide::Ethercat {
+        segment,
+        server,
+        halt,
+        ..
+    } = side
+    {
+        halt.store(true, Ordering::Relaxed);
+        let answered = server
+            .join()
+            .map_err(|_| anyhow::anyhow!("the EtherCAT server panicked"))??;
+        let st = lock(&segment).stats();
+        eprintln!(
+            "sim-world: EtherCAT: {answered} frames answered, {} datagrams, {} unsupported, {} SM watchdog expiries",
+            st.datagrams, st.unsupported, st.watchdog_expiries
+        );
     }
     drop(n);
     Ok(())

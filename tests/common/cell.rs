@@ -89,6 +89,42 @@ impl Seat {
         }
     }
 
+    /// After the controller died: the world still publishes and neither arm's flange moves
+    /// more than 1 um in 0.5 s, once the drives' watchdog has had a generous second.
+    pub fn assert_arms_stopped_without_controller(&mut self) {
+        std::thread::sleep(Duration::from_secs(1));
+        self.poll();
+        let a = self.truth.expect("truth from sim-world");
+        std::thread::sleep(Duration::from_millis(500));
+        self.poll();
+        let b = self.truth.expect("truth from sim-world");
+        assert!(b.stamp_ns > a.stamp_ns, "the world stopped publishing");
+        for arm in 0..a.flange_pose_base.len() {
+            let d = hal::kinematics::pose_delta(&a.flange_pose_base[arm], &b.flange_pose_base[arm]);
+            let moved_um = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * 1e6;
+            assert!(
+                moved_um < 1.0,
+                "arm {arm} still moving {moved_um} um per 0.5 s after the controller died"
+            );
+        }
+    }
+
+    /// A restarted controller (its cycle count below `cycles_before`) reports status and
+    /// comes up idle.
+    pub fn assert_restarted_idle(&mut self, cycles_before: u64, timeout: Duration) {
+        assert!(
+            self.wait(timeout, |s| s
+                .status
+                .is_some_and(|st| st.cycles < cycles_before && st.cycles > 10)),
+            "no status from the restarted controller"
+        );
+        assert_eq!(
+            self.mode(),
+            Some(ControllerMode::Idle),
+            "a restarted controller must come up idle"
+        );
+    }
+
     pub fn poll(&mut self) {
         self.poll_with(|_| {});
     }

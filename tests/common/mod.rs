@@ -77,6 +77,24 @@ impl Proc {
         }
     }
 
+    /// Starts workspace binary `name` with `args` inside network namespace `netns` (through
+    /// `ip netns exec`, which execs it: the child is the binary itself).
+    pub fn spawn_in_netns(netns: &str, name: &str, args: &[&str]) -> Self {
+        let child = Command::new("ip")
+            .args(["netns", "exec", netns])
+            .arg(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name} in {netns}: {e}"));
+        Self {
+            name: name.to_string(),
+            child,
+        }
+    }
+
     /// SIGKILL, reap, and return what it wrote to stderr.
     pub fn kill(mut self) -> String {
         let _ = self.child.kill();

@@ -1,0 +1,518 @@
+//! The EtherCAT master backend: [`EthercatBus`], a [`CellBus`] over SOEM (feature `ethercat`).
+//!
+//! [`EthercatBus::open`] brings the segment up the way an EtherCAT master does before the hard
+//! loop starts, and refuses, with the slave's position and what was expected, anything that
+//! is not the configured cell:
+//! 1. `ecx_init` on the interface, `ecx_config_init` (enumeration, station addresses, SII);
+//! 2. the slave count and each slave's vendor id and product code against [`Layout`];
+//! 3. `ecx_config_map_group` (PDO sizes from the SII, sync managers, FMMUs) and each slave's
+//!    mapped sizes against the layout of [`super`];
+//! 4. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
+//!
+//! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map, sends one
+//! process-data frame (one LRW), waits for it up to [`MasterConfig::receive_timeout`], checks
+//! the working counter and reads the TxPDOs back into [`BusInputs`].
+//!
+//! # Timing
+//! `exchange` costs one frame round trip: on a veth pair tens of microseconds; SOEM's receive
+//! spins until the frame is back or the timeout passes. It does not allocate.
+//!
+//! # Licence
+//! SOEM is GPL-2.0-only: a binary built with this feature and distributed is GPL-2.0.
+
+use super::{DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, FT_INPUT_BYTES, Scaling, SlaveIdentity};
+use crate::{CellBus, Error, ErrorKind};
+use ethercat_soem_ctx::Ctx;
+use ipc_types::bus::{BusInputs, BusOutputs};
+use ipc_types::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION};
+use std::ffi::CString;
+use std::time::{Duration, Instant};
+
+/// SOEM's state codes (`ec_state`).
+const STATE_SAFE_OP: u16 = 0x04;
+const STATE_OP: u16 = 0x08;
+/// Slaves SOEM's context can hold (`EC_MAX_SLAVE` of ethercat-soem-ctx, entry 0 is the master's).
+const MAX_SLAVES: u16 = 199;
+
+/// Where each device sits on the segment and what it must be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    /// Slave positions (1-based, in wire order) of arm A's six drives, then arm B's.
+    pub drive_positions: [[u16; NUM_JOINTS]; NUM_ARMS],
+    /// Slave positions of arm A's and arm B's force/torque sensors.
+    pub ft_positions: [u16; NUM_ARMS],
+    pub drive_identity: SlaveIdentity,
+    pub ft_identity: SlaveIdentity,
+}
+
+impl Default for Layout {
+    /// The simulator's line: arm A's drives at 1..=6, arm B's at 7..=12, the sensors at 13, 14.
+    fn default() -> Self {
+        let mut drive_positions = [[0u16; NUM_JOINTS]; NUM_ARMS];
+        for (a, arm) in drive_positions.iter_mut().enumerate() {
+            for (j, p) in arm.iter_mut().enumerate() {
+                *p = (a * NUM_JOINTS + j + 1) as u16;
+            }
+        }
+        let n = (NUM_ARMS * NUM_JOINTS) as u16;
+        Self {
+            drive_positions,
+            ft_positions: [n + 1, n + 2],
+            drive_identity: SlaveIdentity::SIM_DRIVE,
+            ft_identity: SlaveIdentity::SIM_FT,
+        }
+    }
+}
+
+impl Layout {
+    /// The number of slaves the layout names.
+    pub const fn slave_count(&self) -> usize {
+        NUM_ARMS * NUM_JOINTS + NUM_ARMS
+    }
+}
+
+/// Settings of [`EthercatBus::open`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MasterConfig {
+    /// Network interface of the segment (`eth1`, a veth end).
+    pub interface: String,
+    pub layout: Layout,
+    pub scaling: Scaling,
+    /// How long one exchange waits for its frame to come back; at most the control period.
+    pub receive_timeout: Duration,
+    /// How long each state change may take during [`EthercatBus::open`].
+    pub state_timeout: Duration,
+}
+
+impl MasterConfig {
+    /// The simulator's layout and scaling on `interface`, a 500 us receive budget.
+    pub fn sim(interface: &str) -> Self {
+        Self {
+            interface: interface.to_owned(),
+            layout: Layout::default(),
+            scaling: Scaling::default(),
+            receive_timeout: Duration::from_micros(500),
+            state_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// An error of the EtherCAT master.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum EthercatError {
+    /// The interface does not exist or SOEM could not open a raw socket on it.
+    #[error(
+        "EtherCAT interface {interface:?}: {why} (needs an existing interface and CAP_NET_RAW)"
+    )]
+    Interface { interface: String, why: String },
+    /// Enumeration found another number of slaves than the layout names.
+    #[error("EtherCAT on {interface:?}: found {found} slaves, the layout expects {expected}")]
+    SlaveCount {
+        interface: String,
+        expected: usize,
+        found: usize,
+    },
+    /// A slave's identity is not the one its position is configured for.
+    #[error(
+        "EtherCAT slave {position} ({role}): vendor {found_vendor:#010x} product {found_product:#010x}, expected vendor {expected_vendor:#010x} product {expected_product:#010x}"
+    )]
+    Identity {
+        position: u16,
+        role: &'static str,
+        expected_vendor: u32,
+        expected_product: u32,
+        found_vendor: u32,
+        found_product: u32,
+    },
+    /// A slave's mapped process data has another size than the layout's PDOs.
+    #[error(
+        "EtherCAT slave {position} ({role}): {found_out} output and {found_in} input bytes mapped, expected {expected_out} and {expected_in}"
+    )]
+    Mapping {
+        position: u16,
+        role: &'static str,
+        expected_out: usize,
+        expected_in: usize,
+        found_out: usize,
+        found_in: usize,
+    },
+    /// A slave did not reach the requested state.
+    #[error(
+        "EtherCAT slave {position}: requested state {requested:#04x}, it is in {state:#04x} (AL status code {al_status_code:#06x})"
+    )]
+    State {
+        position: u16,
+        requested: u16,
+        state: u16,
+        al_status_code: u16,
+    },
+    /// A configuration value is out of range.
+    #[error("EtherCAT layout: {0}")]
+    Layout(String),
+    /// No process-data frame came back within the receive timeout.
+    #[error("EtherCAT process data: no frame back within {timeout_us} us")]
+    NoFrame { timeout_us: u64 },
+    /// The frame came back with a working counter other than the slaves' count.
+    #[error("EtherCAT process data: working counter {got}, expected {expected}")]
+    WorkingCounter { expected: i32, got: i32 },
+}
+
+impl Error for EthercatError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            Self::Interface { .. } => ErrorKind::Disconnected,
+            Self::NoFrame { .. } => ErrorKind::Timeout,
+            Self::WorkingCounter { .. } | Self::Mapping { .. } | Self::Identity { .. } => {
+                ErrorKind::Protocol
+            }
+            Self::State { .. } => ErrorKind::DeviceFault,
+            Self::SlaveCount { .. } | Self::Layout(_) => ErrorKind::InvalidInput,
+        }
+    }
+}
+
+/// Offsets of one device's PDOs in SOEM's I/O map.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    out_at: usize,
+    in_at: usize,
+}
+
+/// The EtherCAT master as a [`CellBus`]. See the module docs.
+pub struct EthercatBus {
+    /// Boxed: SOEM's slave records point into `ctx.io_map`, so the context must never move.
+    ctx: Box<Ctx>,
+    cfg: MasterConfig,
+    drives: [[Slot; NUM_JOINTS]; NUM_ARMS],
+    fts: [Slot; NUM_ARMS],
+    expected_wkc: i32,
+    /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
+    outputs_len: usize,
+    last_seq: u64,
+    epoch: Instant,
+}
+
+impl core::fmt::Debug for EthercatBus {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("EthercatBus")
+            .field("interface", &self.cfg.interface)
+            .field("expected_wkc", &self.expected_wkc)
+            .finish_non_exhaustive()
+    }
+}
+
+// SAFETY: the SOEM context's raw pointers point into heap allocations owned by `Ctx` itself
+// (boxed, so they do not move with the value) and SOEM's `ecx_*` functions keep no
+// thread-local state: the bus may move to the thread that runs the hard loop. It is not
+// `Sync`: every call takes `&mut self`.
+unsafe impl Send for EthercatBus {}
+
+impl EthercatBus {
+    /// Opens the segment and brings every slave to OP. See the module docs.
+    ///
+    /// # Errors
+    /// Every [`EthercatError`] but the process-data ones, naming the slave and what was
+    /// expected. Nothing has been commanded to any drive when this fails.
+    pub fn open(cfg: MasterConfig) -> Result<Self, EthercatError> {
+        validate_layout(&cfg.layout)?;
+        let iface_err = |why: String| EthercatError::Interface {
+            interface: cfg.interface.clone(),
+            why,
+        };
+        let c_iface = CString::new(cfg.interface.clone())
+            .map_err(|_| iface_err("the name contains a NUL byte".to_owned()))?;
+        // SOEM's ecx_init ignores most socket errors: check the interface first.
+        // SAFETY: `c_iface` is a valid NUL-terminated string.
+        if unsafe { libc::if_nametoindex(c_iface.as_ptr()) } == 0 {
+            return Err(iface_err(format!(
+                "no such interface ({})",
+                std::io::Error::last_os_error()
+            )));
+        }
+        let mut ctx = Box::<Ctx>::default();
+        if ctx.init(c_iface) <= 0 {
+            return Err(iface_err("ecx_init failed".to_owned()));
+        }
+        let found = ctx.config_init(false).max(0) as usize;
+        let expected = cfg.layout.slave_count();
+        if found != expected || ctx.slave_count() != expected {
+            return Err(EthercatError::SlaveCount {
+                interface: cfg.interface.clone(),
+                expected,
+                found: found.max(ctx.slave_count()),
+            });
+        }
+        let roles = roles(&cfg.layout);
+        for (position, (role, identity)) in roles.iter().enumerate().skip(1) {
+            let s = &ctx.slaves()[position];
+            if s.eep_man() != identity.vendor_id || s.eep_id() != identity.product_code {
+                return Err(EthercatError::Identity {
+                    position: position as u16,
+                    role,
+                    expected_vendor: identity.vendor_id,
+                    expected_product: identity.product_code,
+                    found_vendor: s.eep_man(),
+                    found_product: s.eep_id(),
+                });
+            }
+        }
+        let _io_bytes = ctx.config_map_group(0);
+        let base = ctx.io_map.as_ptr() as usize;
+        let offset = |p: &[u8]| p.as_ptr() as usize - base;
+        let mut drives = [[Slot::default(); NUM_JOINTS]; NUM_ARMS];
+        let mut fts = [Slot::default(); NUM_ARMS];
+        for (position, (role, _)) in roles.iter().enumerate().skip(1) {
+            let s = &ctx.slaves()[position];
+            let (want_out, want_in) = if *role == "drive" {
+                (DRIVE_OUTPUT_BYTES, DRIVE_INPUT_BYTES)
+            } else {
+                (0, FT_INPUT_BYTES)
+            };
+            let (out, inp) = (s.output_bytes() as usize, s.input_bytes() as usize);
+            if out != want_out || inp != want_in || s.output_start_bit() != 0 {
+                return Err(EthercatError::Mapping {
+                    position: position as u16,
+                    role,
+                    expected_out: want_out,
+                    expected_in: want_in,
+                    found_out: out,
+                    found_in: inp,
+                });
+            }
+        }
+        for (slots, positions) in drives.iter_mut().zip(&cfg.layout.drive_positions) {
+            for (slot, &p) in slots.iter_mut().zip(positions) {
+                let s = &ctx.slaves()[usize::from(p)];
+                *slot = Slot {
+                    out_at: offset(s.outputs()),
+                    in_at: offset(s.inputs()),
+                };
+            }
+        }
+        for (slot, &p) in fts.iter_mut().zip(&cfg.layout.ft_positions) {
+            *slot = Slot {
+                out_at: 0,
+                in_at: offset(ctx.slaves()[usize::from(p)].inputs()),
+            };
+        }
+        let group = &ctx.groups()[0];
+        let expected_wkc = 2 * i32::from(group.outputs_wkc()) + i32::from(group.inputs_wkc());
+        let outputs_len = ctx.slaves()[0].output_bytes() as usize;
+        let mut bus = Self {
+            ctx,
+            cfg,
+            drives,
+            fts,
+            expected_wkc,
+            outputs_len,
+            last_seq: 0,
+            epoch: Instant::now(),
+        };
+        bus.require_state(STATE_SAFE_OP)?;
+        bus.go_operational()?;
+        Ok(bus)
+    }
+
+    /// The working counter a complete exchange returns (2 per slave with outputs, 1 per slave
+    /// with inputs).
+    pub fn expected_wkc(&self) -> i32 {
+        self.expected_wkc
+    }
+
+    /// Reads every slave's AL state and returns the first that is not in OP, with its AL
+    /// status code (a slave's SM watchdog drops it to SAFE-OP with 0x001B when cycles stop).
+    /// One broadcast round trip when all agree, more when they differ: call it from the
+    /// controller's supervision, not every cycle.
+    ///
+    /// # Errors
+    /// [`EthercatError::State`] for the first slave not in OP.
+    pub fn check_states(&mut self) -> Result<(), EthercatError> {
+        self.ctx.read_state();
+        match self.first_not_in(STATE_OP) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn require_state(&mut self, state: u16) -> Result<(), EthercatError> {
+        if self.ctx.state_check(0, state, self.cfg.state_timeout) == state {
+            return Ok(());
+        }
+        Err(self.state_error(state))
+    }
+
+    /// The first slave not in `requested` (or with its error flag set), after reading states.
+    fn state_error(&mut self, requested: u16) -> EthercatError {
+        self.ctx.read_state();
+        self.first_not_in(requested)
+            .unwrap_or(EthercatError::State {
+                position: 0,
+                requested,
+                state: self.ctx.slaves()[0].state(),
+                al_status_code: 0,
+            })
+    }
+
+    fn first_not_in(&self, requested: u16) -> Option<EthercatError> {
+        (1..=self.ctx.slave_count()).find_map(|position| {
+            let s = &self.ctx.slaves()[position];
+            (s.state() != requested).then(|| EthercatError::State {
+                position: position as u16,
+                requested,
+                state: s.state(),
+                al_status_code: s.al_status_code(),
+            })
+        })
+    }
+
+    /// Requests OP for every slave while process data cycles with all-zero outputs (every
+    /// drive's controlword 0: disable voltage).
+    fn go_operational(&mut self) -> Result<(), EthercatError> {
+        self.ctx.io_map[..self.outputs_len].fill(0);
+        self.ctx.slaves_mut()[0].set_state(STATE_OP);
+        self.ctx.write_state(0);
+        let deadline = Instant::now() + self.cfg.state_timeout;
+        while Instant::now() < deadline {
+            self.ctx.send_processdata();
+            self.ctx.receive_processdata(self.cfg.receive_timeout);
+            if self.ctx.state_check(0, STATE_OP, Duration::from_millis(5)) == STATE_OP {
+                return Ok(());
+            }
+        }
+        Err(self.state_error(STATE_OP))
+    }
+}
+
+impl CellBus for EthercatBus {
+    type Error = EthercatError;
+
+    fn exchange(
+        &mut self,
+        outputs: &BusOutputs,
+        inputs: &mut BusInputs,
+    ) -> Result<(), Self::Error> {
+        let s = self.cfg.scaling;
+        for a in 0..NUM_ARMS {
+            for j in 0..NUM_JOINTS {
+                let at = self.drives[a][j].out_at;
+                let mut buf = [0u8; DRIVE_OUTPUT_BYTES];
+                s.encode_drive_output(&outputs.drives[a][j], &mut buf);
+                self.ctx.io_map[at..at + DRIVE_OUTPUT_BYTES].copy_from_slice(&buf);
+            }
+        }
+        self.ctx.send_processdata();
+        let wkc = self.ctx.receive_processdata(self.cfg.receive_timeout);
+        if wkc < 0 {
+            return Err(EthercatError::NoFrame {
+                timeout_us: self.cfg.receive_timeout.as_micros() as u64,
+            });
+        }
+        if wkc != self.expected_wkc {
+            return Err(EthercatError::WorkingCounter {
+                expected: self.expected_wkc,
+                got: wkc,
+            });
+        }
+        let mut fresh = *inputs;
+        fresh.schema_version = SCHEMA_VERSION;
+        // The frame read the inputs the devices latched before it wrote these outputs: they
+        // answer the previous exchange's.
+        fresh.applied_seq = self.last_seq;
+        fresh.stamp_ns = self.epoch.elapsed().as_nanos() as u64;
+        for a in 0..NUM_ARMS {
+            for j in 0..NUM_JOINTS {
+                let at = self.drives[a][j].in_at;
+                let mut buf = [0u8; DRIVE_INPUT_BYTES];
+                buf.copy_from_slice(&self.ctx.io_map[at..at + DRIVE_INPUT_BYTES]);
+                fresh.drives[a][j] = s.decode_drive_input(&buf);
+            }
+            let at = self.fts[a].in_at;
+            let mut buf = [0u8; FT_INPUT_BYTES];
+            buf.copy_from_slice(&self.ctx.io_map[at..at + FT_INPUT_BYTES]);
+            fresh.ft[a] = s.decode_ft_input(&buf);
+        }
+        self.last_seq = outputs.seq;
+        *inputs = fresh;
+        Ok(())
+    }
+}
+
+/// Role and identity of every position, index 0 unused.
+fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
+    let mut v = vec![("master", layout.drive_identity); layout.slave_count() + 1];
+    for arm in &layout.drive_positions {
+        for &p in arm {
+            v[usize::from(p)] = ("drive", layout.drive_identity);
+        }
+    }
+    for &p in &layout.ft_positions {
+        v[usize::from(p)] = ("force/torque sensor", layout.ft_identity);
+    }
+    v
+}
+
+/// Every position in 1..=N exactly once.
+fn validate_layout(layout: &Layout) -> Result<(), EthercatError> {
+    let n = layout.slave_count();
+    if n > usize::from(MAX_SLAVES) {
+        return Err(EthercatError::Layout(format!(
+            "{n} slaves, SOEM holds {MAX_SLAVES}"
+        )));
+    }
+    let mut seen = vec![false; n + 1];
+    let all = layout
+        .drive_positions
+        .iter()
+        .flatten()
+        .chain(layout.ft_positions.iter());
+    for &p in all {
+        let i = usize::from(p);
+        if i == 0 || i > n {
+            return Err(EthercatError::Layout(format!(
+                "slave position {p} is outside 1..={n}"
+            )));
+        }
+        if seen[i] {
+            return Err(EthercatError::Layout(format!(
+                "slave position {p} is given to two devices"
+            )));
+        }
+        seen[i] = true;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_layout_is_valid_and_a_duplicate_is_refused() {
+        assert!(validate_layout(&Layout::default()).is_ok());
+        let mut l = Layout::default();
+        l.ft_positions[1] = 3;
+        let e = validate_layout(&l).expect_err("duplicate");
+        assert!(
+            e.to_string().contains("position 3 is given to two devices"),
+            "{e}"
+        );
+        l.ft_positions[1] = 15;
+        let e = validate_layout(&l).expect_err("outside");
+        assert!(
+            e.to_string().contains("position 15 is outside 1..=14"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_missing_interface_is_named() {
+        let e = EthercatBus::open(MasterConfig::sim("vservo-no-such0")).expect_err("no iface");
+        assert!(
+            e.to_string()
+                .contains("\"vservo-no-such0\": no such interface"),
+            "{e}"
+        );
+        assert_eq!(e.kind(), ErrorKind::Disconnected);
+    }
+}

@@ -1,0 +1,506 @@
+//! The simulated cell as an EtherCAT segment: an emulator of the cell's slaves that answers a
+//! real master's frames (SOEM's, through `hal::ethercat::master`) on a raw socket.
+//!
+//! [`Segment`] is a line of emulated slave controllers ([`esc::Esc`]) in the layout of
+//! `hal::ethercat`: arm A's six CiA 402 drives, arm B's six, then the two force/torque
+//! sensors. [`Segment::process`] handles one Ethernet frame in place, the way the frame would
+//! come back from a real line: every datagram passes every slave in order, which reads,
+//! writes and counts the working counter as its addressing mode says (auto-increment,
+//! configured station address, broadcast, logical through its FMMUs). It is sans-I/O and
+//! deterministic; [`socket::RawSocket`] carries frames to and from an interface (a veth end
+//! in a network namespace in the tests, [`netns::VethNetns`]), and [`serve`] answers them.
+//!
+//! The seam to the simulated world is the same process image as the sim bus
+//! ([`ipc_types::bus`]): [`Segment::set_inputs`] encodes the world's [`BusInputs`] into the
+//! slaves' TxPDO buffers, [`Segment::take_outputs`] decodes the RxPDOs the master wrote since
+//! the last call into [`BusOutputs`] for `World::step`. Outputs count only while every drive
+//! is in OP: in SAFE-OP a drive ignores them, so the world sees no fresh outputs and its
+//! drives' own watchdog acts. [`Segment::tick`] runs each slave's SM watchdog.
+//!
+//! Not emulated: mailboxes (CoE, so no SDOs), distributed clocks, bit-granular FMMUs,
+//! redundancy, and frames of other EtherTypes (passed on unanswered).
+
+pub mod esc;
+pub mod netns;
+pub mod sii;
+pub mod socket;
+
+use esc::{Esc, Touched};
+use hal::ethercat::{
+    DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, FT_TXPDO,
+    Scaling, SlaveIdentity,
+};
+use ipc_types::bus::{BusInputs, BusOutputs};
+use ipc_types::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION};
+use sii::{ProcessSm, SlaveSpec};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+/// EtherType of EtherCAT frames.
+pub const ETHERTYPE_ECAT: u16 = 0x88A4;
+const ETH_HEADER: usize = 14;
+const DATAGRAM_HEADER: usize = 10;
+
+/// Where each device's PDOs sit in its slave's process RAM.
+const OUTPUTS_AT: u16 = 0x1000;
+const INPUTS_AT: u16 = 0x1100;
+
+/// Datagram commands (ETG.1000.4 table 12).
+mod cmd {
+    pub const NOP: u8 = 0;
+    pub const APRD: u8 = 1;
+    pub const APWR: u8 = 2;
+    pub const APRW: u8 = 3;
+    pub const FPRD: u8 = 4;
+    pub const FPWR: u8 = 5;
+    pub const FPRW: u8 = 6;
+    pub const BRD: u8 = 7;
+    pub const BWR: u8 = 8;
+    pub const LRD: u8 = 10;
+    pub const LWR: u8 = 11;
+    pub const LRW: u8 = 12;
+    pub const ARMW: u8 = 13;
+    pub const FRMW: u8 = 14;
+}
+
+/// The simulator's joint drive as a slave.
+pub fn drive_spec() -> SlaveSpec {
+    SlaveSpec {
+        identity: SlaveIdentity::SIM_DRIVE,
+        revision: 1,
+        name: "vservo sim CiA402 drive",
+        outputs: Some(ProcessSm {
+            start: OUTPUTS_AT,
+            pdo: DRIVE_RXPDO,
+        }),
+        inputs: Some(ProcessSm {
+            start: INPUTS_AT,
+            pdo: DRIVE_TXPDO,
+        }),
+    }
+}
+
+/// The simulator's force/torque sensor as a slave.
+pub fn ft_spec() -> SlaveSpec {
+    SlaveSpec {
+        identity: SlaveIdentity::SIM_FT,
+        revision: 1,
+        name: "vservo sim F/T sensor",
+        outputs: None,
+        inputs: Some(ProcessSm {
+            start: INPUTS_AT,
+            pdo: FT_TXPDO,
+        }),
+    }
+}
+
+/// What one frame did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Processed {
+    /// Datagrams handled.
+    pub datagrams: usize,
+    /// Whether a logical command wrote outputs into a slave.
+    pub wrote_outputs: bool,
+}
+
+/// Why a frame was not answered.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameError {
+    #[error("not an EtherCAT frame (EtherType {0:#06x})")]
+    NotEthercat(u16),
+    #[error("EtherCAT frame malformed: {0}")]
+    Malformed(&'static str),
+}
+
+/// Counters of the segment's traffic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SegmentStats {
+    pub frames: u64,
+    pub datagrams: u64,
+    /// Datagrams with a command the emulator does not implement (answered unchanged, working
+    /// counter untouched, as by a slave that ignores them).
+    pub unsupported: u64,
+    /// SM watchdog expiries.
+    pub watchdog_expiries: u64,
+}
+
+/// The cell's slaves on one line. See the module docs.
+#[derive(Debug, Clone)]
+pub struct Segment {
+    slaves: Vec<Esc>,
+    scaling: Scaling,
+    /// Positions (0-based) of each drive and sensor.
+    drives: [[usize; NUM_JOINTS]; NUM_ARMS],
+    fts: [usize; NUM_ARMS],
+    fresh_outputs: bool,
+    seq: u64,
+    stats: SegmentStats,
+}
+
+impl Segment {
+    /// The cell's line: arm A's drives, arm B's, then the two sensors (hal's default layout).
+    pub fn cell(scaling: Scaling) -> Self {
+        let n = NUM_ARMS * NUM_JOINTS + NUM_ARMS;
+        let mut slaves = Vec::with_capacity(n);
+        let mut drives = [[0usize; NUM_JOINTS]; NUM_ARMS];
+        for (a, arm) in drives.iter_mut().enumerate() {
+            for (j, p) in arm.iter_mut().enumerate() {
+                *p = a * NUM_JOINTS + j;
+                slaves.push(Esc::new(drive_spec(), false));
+            }
+        }
+        let mut fts = [0usize; NUM_ARMS];
+        for (a, p) in fts.iter_mut().enumerate() {
+            *p = NUM_ARMS * NUM_JOINTS + a;
+            slaves.push(Esc::new(ft_spec(), a + 1 == NUM_ARMS));
+        }
+        Self {
+            slaves,
+            scaling,
+            drives,
+            fts,
+            fresh_outputs: false,
+            seq: 0,
+            stats: SegmentStats::default(),
+        }
+    }
+
+    /// The slaves, in wire order.
+    pub fn slaves(&self) -> &[Esc] {
+        &self.slaves
+    }
+
+    /// Traffic counters.
+    pub fn stats(&self) -> SegmentStats {
+        self.stats
+    }
+
+    /// Handles one Ethernet frame in place and makes it the answer: the datagrams carry the
+    /// slaves' data and working counters, the source MAC gets the locally administered bit
+    /// (as the first slave of a real line sets it).
+    ///
+    /// # Errors
+    /// [`FrameError`] for a frame that is not EtherCAT or whose datagrams overrun it; such a
+    /// frame is not to be sent back.
+    pub fn process(&mut self, frame: &mut [u8], now_ns: u64) -> Result<Processed, FrameError> {
+        if frame.len() < ETH_HEADER + 2 {
+            return Err(FrameError::Malformed("shorter than the headers"));
+        }
+        let ethertype = u16::from_be_bytes([frame[12], frame[13]]);
+        if ethertype != ETHERTYPE_ECAT {
+            return Err(FrameError::NotEthercat(ethertype));
+        }
+        let header = u16::from_le_bytes([frame[14], frame[15]]);
+        let len = usize::from(header & 0x07FF);
+        if header >> 12 != 1 {
+            return Err(FrameError::Malformed(
+                "EtherCAT header type is not 1 (datagrams)",
+            ));
+        }
+        let body = frame
+            .get_mut(ETH_HEADER + 2..ETH_HEADER + 2 + len)
+            .ok_or(FrameError::Malformed("length beyond the frame"))?;
+        let mut p = Processed::default();
+        let mut at = 0;
+        loop {
+            let h = body
+                .get(at..at + DATAGRAM_HEADER)
+                .ok_or(FrameError::Malformed("datagram header beyond the frame"))?;
+            let command = h[0];
+            let address = [h[2], h[3], h[4], h[5]];
+            let lenf = u16::from_le_bytes([h[6], h[7]]);
+            let dlen = usize::from(lenf & 0x07FF);
+            let more = lenf & 0x8000 != 0;
+            let data_at = at + DATAGRAM_HEADER;
+            if data_at + dlen + 2 > body.len() {
+                return Err(FrameError::Malformed("datagram data beyond the frame"));
+            }
+            let (head, rest) = body.split_at_mut(data_at);
+            let (data, tail) = rest.split_at_mut(dlen);
+            let mut wkc = u16::from_le_bytes([tail[0], tail[1]]);
+            let new_adp = self.datagram(command, address, data, &mut wkc, now_ns, &mut p);
+            head[at + 2..at + 4].copy_from_slice(&new_adp.to_le_bytes());
+            tail[..2].copy_from_slice(&wkc.to_le_bytes());
+            p.datagrams += 1;
+            at = data_at + dlen + 2;
+            if !more {
+                break;
+            }
+        }
+        frame[6] |= 0x02;
+        self.stats.frames += 1;
+        self.stats.datagrams += p.datagrams as u64;
+        if p.wrote_outputs && self.all_drives_operational() {
+            self.fresh_outputs = true;
+            self.seq += 1;
+        }
+        Ok(p)
+    }
+
+    /// One datagram through every slave; returns the ADP field as it leaves the line.
+    fn datagram(
+        &mut self,
+        command: u8,
+        address: [u8; 4],
+        data: &mut [u8],
+        wkc: &mut u16,
+        now_ns: u64,
+        p: &mut Processed,
+    ) -> u16 {
+        let adp = u16::from_le_bytes([address[0], address[1]]);
+        let ado = u16::from_le_bytes([address[2], address[3]]);
+        let logical = u32::from_le_bytes(address);
+        let n = self.slaves.len() as u16;
+        match command {
+            cmd::NOP => adp,
+            cmd::APRD | cmd::APWR | cmd::APRW | cmd::ARMW => {
+                for (k, s) in self.slaves.iter_mut().enumerate() {
+                    let me = adp.wrapping_add(k as u16) == 0;
+                    physical(s, command, me, ado, data, wkc);
+                }
+                adp.wrapping_add(n)
+            }
+            cmd::FPRD | cmd::FPWR | cmd::FPRW | cmd::FRMW => {
+                for s in &mut self.slaves {
+                    let me = s.station_address() == adp;
+                    physical(s, command, me, ado, data, wkc);
+                }
+                adp
+            }
+            cmd::BRD => {
+                for s in &self.slaves {
+                    s.read_or(ado, data);
+                    *wkc = wkc.wrapping_add(1);
+                }
+                adp.wrapping_add(n)
+            }
+            cmd::BWR => {
+                for s in &mut self.slaves {
+                    s.write(ado, data);
+                    *wkc = wkc.wrapping_add(1);
+                }
+                adp.wrapping_add(n)
+            }
+            cmd::LRD | cmd::LWR | cmd::LRW => {
+                let read = command != cmd::LWR;
+                let write = command != cmd::LRD;
+                // As on a real line, each slave sees the frame as the slaves before it left it.
+                for s in &mut self.slaves {
+                    let t: Touched = s.logical(logical, data, read, write, now_ns);
+                    if t.read {
+                        *wkc = wkc.wrapping_add(1);
+                    }
+                    if t.written {
+                        *wkc = wkc.wrapping_add(if command == cmd::LRW { 2 } else { 1 });
+                        p.wrote_outputs = true;
+                    }
+                }
+                adp
+            }
+            _ => {
+                self.stats.unsupported += 1;
+                adp
+            }
+        }
+    }
+
+    /// Whether every drive is in OP without error.
+    pub fn all_drives_operational(&self) -> bool {
+        self.drives
+            .iter()
+            .flatten()
+            .all(|&p| self.slaves[p].operational())
+    }
+
+    /// Encodes the world's inputs into the slaves' TxPDO buffers.
+    pub fn set_inputs(&mut self, inputs: &BusInputs) {
+        for a in 0..NUM_ARMS {
+            for j in 0..NUM_JOINTS {
+                let mut b = [0u8; DRIVE_INPUT_BYTES];
+                self.scaling
+                    .encode_drive_input(&inputs.drives[a][j], &mut b);
+                self.slaves[self.drives[a][j]].set_inputs(&b);
+            }
+            let mut b = [0u8; FT_INPUT_BYTES];
+            self.scaling.encode_ft_input(&inputs.ft[a], &mut b);
+            self.slaves[self.fts[a]].set_inputs(&b);
+        }
+    }
+
+    /// The outputs the master wrote since the last call, while every drive was in OP; `None`
+    /// when there are none (the world then counts a missed cycle). `seq` counts such frames.
+    pub fn take_outputs(&mut self, stamp_ns: u64) -> Option<BusOutputs> {
+        if !std::mem::take(&mut self.fresh_outputs) || !self.all_drives_operational() {
+            return None;
+        }
+        let mut o = BusOutputs::new(self.seq, stamp_ns);
+        o.schema_version = SCHEMA_VERSION;
+        for a in 0..NUM_ARMS {
+            for j in 0..NUM_JOINTS {
+                let s = &self.slaves[self.drives[a][j]];
+                let mut b = [0u8; DRIVE_OUTPUT_BYTES];
+                if let Some(bytes) = s.outputs() {
+                    b.copy_from_slice(bytes);
+                }
+                o.drives[a][j] = self.scaling.decode_drive_output(&b);
+            }
+        }
+        Some(o)
+    }
+
+    /// Runs every slave's SM watchdog at bus time `now_ns`.
+    pub fn tick(&mut self, now_ns: u64) {
+        for s in &mut self.slaves {
+            if s.watchdog(now_ns) {
+                self.stats.watchdog_expiries += 1;
+            }
+        }
+    }
+}
+
+/// A physical-address command on one slave; `me` says whether it is the addressed one.
+fn physical(s: &mut Esc, command: u8, me: bool, ado: u16, data: &mut [u8], wkc: &mut u16) {
+    match command {
+        cmd::APRD | cmd::FPRD if me => {
+            s.read(ado, data);
+            *wkc = wkc.wrapping_add(1);
+        }
+        cmd::APWR | cmd::FPWR if me => {
+            s.write(ado, data);
+            *wkc = wkc.wrapping_add(1);
+        }
+        cmd::APRW | cmd::FPRW if me => {
+            // A datagram's data is at most 1486 bytes (one Ethernet frame).
+            let mut sent = [0u8; 1536];
+            let n = data.len().min(sent.len());
+            sent[..n].copy_from_slice(&data[..n]);
+            s.read(ado, data);
+            s.write(ado, &sent[..n]);
+            *wkc = wkc.wrapping_add(3);
+        }
+        // Read-multiple-write: the addressed slave reads, every other one writes.
+        cmd::ARMW | cmd::FRMW => {
+            if me {
+                s.read(ado, data);
+            } else {
+                s.write(ado, data);
+            }
+            *wkc = wkc.wrapping_add(1);
+        }
+        _ => {}
+    }
+}
+
+/// A segment shared between the thread that answers frames and the world's stepping loop.
+pub type SharedSegment = Arc<Mutex<Segment>>;
+
+/// Locks a shared segment; a poisoned lock is taken over (the segment holds no invariant a
+/// panicking holder could break halfway that a master would not see as a bad frame).
+pub fn lock(s: &SharedSegment) -> std::sync::MutexGuard<'_, Segment> {
+    s.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Answers frames on `socket` against `segment` until `stop` is set; times are nanoseconds
+/// since `epoch`. Returns the number of frames answered.
+///
+/// # Errors
+/// The socket's I/O error, other than a receive timeout.
+pub fn serve(
+    socket: &socket::RawSocket,
+    segment: &SharedSegment,
+    epoch: Instant,
+    stop: &std::sync::atomic::AtomicBool,
+) -> std::io::Result<u64> {
+    let mut buf = [0u8; 1536];
+    let mut answered = 0;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let Some(n) = socket.recv(&mut buf, Duration::from_millis(20))? else {
+            continue;
+        };
+        let now = epoch.elapsed().as_nanos() as u64;
+        let ok = lock(segment).process(&mut buf[..n], now).is_ok();
+        if ok {
+            socket.send(&buf[..n])?;
+            answered += 1;
+        }
+    }
+    Ok(answered)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame with the given datagrams `(command, adp, ado, data)`.
+    fn frame(datagrams: &[(u8, u16, u16, Vec<u8>)]) -> Vec<u8> {
+        let mut body = Vec::new();
+        for (k, (c, adp, ado, d)) in datagrams.iter().enumerate() {
+            body.push(*c);
+            body.push(k as u8);
+            body.extend_from_slice(&adp.to_le_bytes());
+            body.extend_from_slice(&ado.to_le_bytes());
+            let more = if k + 1 < datagrams.len() { 0x8000 } else { 0 };
+            body.extend_from_slice(&((d.len() as u16) | more).to_le_bytes());
+            body.extend_from_slice(&[0, 0]);
+            body.extend_from_slice(d);
+            body.extend_from_slice(&[0, 0]);
+        }
+        let mut f = vec![0xFF; 6];
+        f.extend_from_slice(&[0x01; 6]);
+        f.extend_from_slice(&ETHERTYPE_ECAT.to_be_bytes());
+        f.extend_from_slice(&((body.len() as u16) | 0x1000).to_le_bytes());
+        f.extend_from_slice(&body);
+        f
+    }
+
+    /// `(data, wkc)` of datagram `k` of an answered frame.
+    fn answer(f: &[u8], k: usize) -> (Vec<u8>, u16) {
+        let mut at = ETH_HEADER + 2;
+        for i in 0.. {
+            let len = usize::from(u16::from_le_bytes([f[at + 6], f[at + 7]]) & 0x07FF);
+            let d = f[at + 10..at + 10 + len].to_vec();
+            let wkc = u16::from_le_bytes([f[at + 10 + len], f[at + 11 + len]]);
+            if i == k {
+                return (d, wkc);
+            }
+            at += 12 + len;
+        }
+        unreachable!()
+    }
+
+    #[test]
+    fn broadcast_counts_the_slaves_and_auto_increment_addresses_one() {
+        let mut s = Segment::cell(Scaling::default());
+        let mut f = frame(&[
+            (cmd::BRD, 0, 0x0000, vec![0, 0]),
+            (cmd::APWR, (1u16).wrapping_sub(3), 0x0010, vec![0x03, 0x10]),
+            (cmd::FPRD, 0x1003, 0x0010, vec![0, 0]),
+        ]);
+        let p = s.process(&mut f, 0).expect("ecat");
+        assert_eq!(p.datagrams, 3);
+        assert_eq!(
+            answer(&f, 0),
+            (vec![0x11, 0], 14),
+            "every slave answers BRD"
+        );
+        assert_eq!(answer(&f, 1).1, 1, "one slave addressed");
+        assert_eq!(s.slaves()[2].station_address(), 0x1003, "the third slave");
+        assert_eq!(answer(&f, 2), (vec![0x03, 0x10], 1));
+        assert_eq!(f[6], 0x03, "locally administered source MAC");
+    }
+
+    #[test]
+    fn other_ethertypes_and_truncated_frames_are_not_answered() {
+        let mut s = Segment::cell(Scaling::default());
+        let mut f = frame(&[(cmd::BRD, 0, 0, vec![0, 0])]);
+        f[12] = 0x08;
+        f[13] = 0x00;
+        assert_eq!(s.process(&mut f, 0), Err(FrameError::NotEthercat(0x0800)));
+        let mut f = frame(&[(cmd::BRD, 0, 0, vec![0, 0])]);
+        f.truncate(f.len() - 3);
+        assert!(matches!(
+            s.process(&mut f, 0),
+            Err(FrameError::Malformed(_))
+        ));
+    }
+}

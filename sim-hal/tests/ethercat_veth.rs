@@ -1,0 +1,269 @@
+//! SOEM, the real EtherCAT master, against the simulator's slave emulator over real Ethernet
+//! frames on a veth pair inside a network namespace of its own.
+//!
+//! The master (`hal::ethercat::master::EthercatBus`) enumerates the 14 emulated slaves, reads
+//! their SII, maps their PDOs, brings them to OP and cycles process data at 1 kHz while the
+//! simulated world steps behind the emulator. Needs root (network namespaces, raw sockets)
+//! and `ip` from iproute2; without them each test says why and passes without running.
+
+use hal::cell::{ArmId, Cell};
+use hal::ethercat::Scaling;
+use hal::ethercat::master::{EthercatBus, EthercatError, MasterConfig};
+use hal::{DriveGroup, ForceTorqueSensor, PowerRequest};
+use ipc_types::DriveState;
+use ipc_types::bus::BusInputs;
+use sim_hal::drive::ERR_WATCHDOG;
+use sim_hal::ethercat::esc::{al, al_code};
+use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
+use sim_hal::ethercat::socket::RawSocket;
+use sim_hal::ethercat::{Segment, SharedSegment, lock, serve};
+use sim_hal::world::{World, WorldConfig};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::{Duration, Instant};
+
+/// The slave side running: the emulator answering frames and the world stepping at 1 kHz.
+struct SlaveSide {
+    segment: SharedSegment,
+    world: Arc<Mutex<World<sim_hal::contact::SpringContact>>>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<thread::JoinHandle<()>>,
+}
+
+impl SlaveSide {
+    fn start(ns: &Arc<VethNetns>) -> Self {
+        let segment: SharedSegment = Arc::new(Mutex::new(Segment::cell(Scaling::default())));
+        let world = Arc::new(Mutex::new(
+            World::with_spring_contact(WorldConfig::default()).expect("default world"),
+        ));
+        let stop = Arc::new(AtomicBool::new(false));
+        let epoch = Instant::now();
+        let mut threads = Vec::new();
+        {
+            let (ns, segment, stop) = (Arc::clone(ns), Arc::clone(&segment), Arc::clone(&stop));
+            threads.push(thread::spawn(move || {
+                ns.enter().expect("enter the namespace");
+                let socket = RawSocket::open(SLAVE_IF).expect("raw socket on the slave end");
+                serve(&socket, &segment, epoch, &stop).expect("serve frames");
+            }));
+        }
+        {
+            let (segment, world, stop) =
+                (Arc::clone(&segment), Arc::clone(&world), Arc::clone(&stop));
+            threads.push(thread::spawn(move || {
+                let mut inputs = BusInputs::new(0, 0);
+                let mut next = Instant::now();
+                while !stop.load(Ordering::Relaxed) {
+                    let now = epoch.elapsed().as_nanos() as u64;
+                    let outputs = lock(&segment).take_outputs(now);
+                    {
+                        let mut w = world.lock().expect("world");
+                        w.step(outputs.as_ref());
+                        w.sample(&mut inputs);
+                    }
+                    {
+                        let mut s = lock(&segment);
+                        s.set_inputs(&inputs);
+                        s.tick(now);
+                    }
+                    next += Duration::from_millis(1);
+                    thread::sleep(next.saturating_duration_since(Instant::now()));
+                }
+            }));
+        }
+        Self {
+            segment,
+            world,
+            stop,
+            threads,
+        }
+    }
+}
+
+impl Drop for SlaveSide {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn netns_or_skip(tag: &str) -> Option<Arc<VethNetns>> {
+    match VethNetns::create(tag) {
+        Ok(ns) => Some(Arc::new(ns)),
+        Err(why) => {
+            eprintln!(
+                "skipped: no network namespace with a veth pair here ({why}); run as root with iproute2"
+            );
+            None
+        }
+    }
+}
+
+/// Runs `f` on a thread inside the namespace (a thread's namespace is its own).
+fn in_netns<T: Send + 'static>(ns: &Arc<VethNetns>, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let ns = Arc::clone(ns);
+    thread::spawn(move || {
+        ns.enter().expect("enter the namespace");
+        f()
+    })
+    .join()
+    .expect("master thread")
+}
+
+/// The simulator's master settings with a receive budget for a loaded test machine: these
+/// tests check what the frames carry, not how fast they come back (that is the
+/// `cell_exchange` benchmark's).
+fn master(interface: &str) -> MasterConfig {
+    let mut cfg = MasterConfig::sim(interface);
+    cfg.receive_timeout = Duration::from_millis(50);
+    cfg
+}
+
+/// Exchanges every millisecond for `d`, calling `each` after every exchange.
+fn cycle(cell: &mut Cell<EthercatBus>, d: Duration, mut each: impl FnMut(&mut Cell<EthercatBus>)) {
+    let t0 = Instant::now();
+    let mut next = t0;
+    let mut k = 0u64;
+    while t0.elapsed() < d {
+        k += 1;
+        cell.exchange(k * 1_000_000).expect("process data exchange");
+        each(cell);
+        next += Duration::from_millis(1);
+        thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+}
+
+#[test]
+fn soem_brings_the_emulated_cell_to_op_and_drives_a_joint() {
+    let Some(ns) = netns_or_skip("op") else {
+        return;
+    };
+    let slaves = SlaveSide::start(&ns);
+    let (q_fb, counter_delta, fz) = in_netns(&ns, || {
+        let bus = EthercatBus::open(master(MASTER_IF)).expect("bring the segment to OP");
+        assert_eq!(
+            bus.expected_wkc(),
+            12 * 3 + 2,
+            "12 drives read and write, 2 sensors read"
+        );
+        let mut cell = Cell::new(bus);
+        cell.arm(ArmId::A)
+            .request_power(PowerRequest::Enable)
+            .expect("stage");
+        cell.arm(ArmId::B)
+            .request_power(PowerRequest::Enable)
+            .expect("stage");
+        cycle(&mut cell, Duration::from_millis(300), |_| {});
+        for arm in ArmId::ALL {
+            assert_eq!(cell.arm(arm).group_state(), DriveState::Enabled, "{arm:?}");
+        }
+        let c0 = cell.arm(ArmId::A).reading().expect("ft").sample_counter;
+        // Wrist joint of arm A at 0.2 rad/s for 0.5 s, every other joint held.
+        let mut qd = [0.0; 6];
+        qd[5] = 0.2;
+        let q0 = cell.arm(ArmId::A).feedback().expect("fb").q_rad[5];
+        cycle(&mut cell, Duration::from_millis(500), |c| {
+            c.arm(ArmId::A).command_velocity(&qd).expect("stage");
+        });
+        cycle(&mut cell, Duration::from_millis(100), |c| {
+            c.arm(ArmId::A).command_velocity(&[0.0; 6]).expect("stage");
+        });
+        let fb = cell.arm(ArmId::A).feedback().expect("fb");
+        let ft = cell.arm(ArmId::A).reading().expect("ft");
+        assert!(
+            fb.q_rad[5] - q0 > 0.05,
+            "the wrist moved: {} -> {}",
+            q0,
+            fb.q_rad[5]
+        );
+        cell.bus_mut().check_states().expect("every slave in OP");
+        (
+            fb.q_rad,
+            ft.sample_counter.wrapping_sub(c0),
+            ft.wrench.force_n[2],
+        )
+    });
+    // What the master read is the world's truth, to the encoder's resolution.
+    let w = slaves.world.lock().expect("world");
+    let truth = w.true_q(ArmId::A);
+    for j in 0..6 {
+        assert!(
+            (q_fb[j] - truth[j]).abs() < 1e-3,
+            "joint {j}: {} vs {}",
+            q_fb[j],
+            truth[j]
+        );
+    }
+    assert!(
+        counter_delta > 100,
+        "the sensor sampled {counter_delta} times"
+    );
+    assert!(fz.is_finite());
+    let stats = lock(&slaves.segment).stats();
+    assert_eq!(stats.unsupported, 0, "{stats:?}");
+    assert!(stats.frames > 900, "{stats:?}");
+}
+
+#[test]
+fn when_the_master_stops_cycling_the_sm_watchdog_drops_the_slaves_and_the_drives_fault() {
+    let Some(ns) = netns_or_skip("wd") else {
+        return;
+    };
+    let slaves = SlaveSide::start(&ns);
+    let (state_err, codes) = in_netns(&ns, || {
+        let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
+        let mut cell = Cell::new(bus);
+        cell.arm(ArmId::A)
+            .request_power(PowerRequest::Enable)
+            .expect("stage");
+        cycle(&mut cell, Duration::from_millis(300), |_| {});
+        assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+        // The controller stops: no frames for 300 ms (the SM watchdog is 100 ms).
+        thread::sleep(Duration::from_millis(300));
+        let err = cell
+            .bus_mut()
+            .check_states()
+            .expect_err("dropped out of OP");
+        cell.exchange(0).expect("inputs still come in SAFE-OP");
+        (err, cell.arm(ArmId::A).error_codes())
+    });
+    match state_err {
+        EthercatError::State {
+            position,
+            state,
+            al_status_code,
+            ..
+        } => {
+            assert_eq!(position, 1, "the first drive");
+            assert_eq!(state, u16::from(al::SAFE_OP | al::ERROR));
+            assert_eq!(al_status_code, al_code::SM_WATCHDOG);
+        }
+        other => panic!("expected a state error, got {other}"),
+    }
+    assert!(
+        codes.iter().all(|&c| c == ERR_WATCHDOG),
+        "drive error codes {codes:x?}"
+    );
+    assert!(lock(&slaves.segment).stats().watchdog_expiries >= 12);
+}
+
+#[test]
+fn a_wrong_layout_is_refused_before_any_output_is_written() {
+    let Some(ns) = netns_or_skip("id") else {
+        return;
+    };
+    let _slaves = SlaveSide::start(&ns);
+    let err = in_netns(&ns, || {
+        let mut cfg = master(MASTER_IF);
+        cfg.layout.ft_identity.product_code = 0x1234;
+        EthercatBus::open(cfg).expect_err("wrong product code")
+    });
+    let msg = err.to_string();
+    assert!(
+        msg.contains("slave 13 (force/torque sensor)") && msg.contains("expected vendor"),
+        "{msg}"
+    );
+}
