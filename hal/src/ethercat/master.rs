@@ -190,7 +190,6 @@ pub struct EthercatBus {
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
     outputs_len: usize,
     last_seq: u64,
-    epoch: Instant,
 }
 
 impl core::fmt::Debug for EthercatBus {
@@ -307,7 +306,6 @@ impl EthercatBus {
             expected_wkc,
             outputs_len,
             last_seq: 0,
-            epoch: Instant::now(),
         };
         bus.require_state(STATE_SAFE_OP)?;
         bus.go_operational()?;
@@ -419,7 +417,7 @@ impl CellBus for EthercatBus {
         // The frame read the inputs the devices latched before it wrote these outputs: they
         // answer the previous exchange's.
         fresh.applied_seq = self.last_seq;
-        fresh.stamp_ns = self.epoch.elapsed().as_nanos() as u64;
+        fresh.stamp_ns = monotonic_ns();
         for a in 0..NUM_ARMS {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].in_at;
@@ -436,6 +434,19 @@ impl CellBus for EthercatBus {
         *inputs = fresh;
         Ok(())
     }
+}
+
+/// `CLOCK_MONOTONIC` in nanoseconds: the bus clock the HAL's stamps are in (lib.rs).
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Role and identity of every position, index 0 unused.
