@@ -46,6 +46,18 @@ pub mod sim_bus;
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{DriveState, NUM_JOINTS, Wrench};
 
+/// The bus clock: `CLOCK_MONOTONIC` in nanoseconds, the clock every stamp of the HAL and of
+/// the processes is in (see the crate docs). Does not block or allocate.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// Coarse classification of every HAL error, for the controller's decisions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]

@@ -182,13 +182,7 @@ fn soem_brings_the_emulated_cell_to_op_and_drives_a_joint() {
         cell.bus_mut().check_states().expect("every slave in OP");
         // Stamped in the bus clock every process shares (CLOCK_MONOTONIC).
         let stamp = cell.inputs().stamp_ns;
-        let mut ts = libc::timespec {
-            tv_sec: 0,
-            tv_nsec: 0,
-        };
-        // SAFETY: clock_gettime writes into the timespec we own.
-        unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-        let now = ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64;
+        let now = hal::monotonic_ns();
         assert!(
             stamp <= now && now - stamp < 1_000_000_000,
             "stamp {stamp}, now {now}"

@@ -125,19 +125,6 @@ extern "C" fn on_freeze(_: libc::c_int) {
     FROZEN.fetch_xor(true, Ordering::SeqCst);
 }
 
-/// `CLOCK_MONOTONIC` in nanoseconds.
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 /// What the render thread needs for one frame: a copy of the fabric and the pads.
 struct RenderJob {
     cloth: Cloth,
@@ -250,7 +237,7 @@ fn main() -> anyhow::Result<()> {
             world.step(outputs.as_ref());
         }
         step_ns_total += t_step.elapsed().as_nanos() as u64;
-        let stamp_ns = monotonic_ns();
+        let stamp_ns = hal::monotonic_ns();
         world.sample(&mut inputs);
         inputs.stamp_ns = stamp_ns;
         match &side {

@@ -417,7 +417,7 @@ impl CellBus for EthercatBus {
         // The frame read the inputs the devices latched before it wrote these outputs: they
         // answer the previous exchange's.
         fresh.applied_seq = self.last_seq;
-        fresh.stamp_ns = monotonic_ns();
+        fresh.stamp_ns = crate::monotonic_ns();
         for a in 0..NUM_ARMS {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].in_at;
@@ -434,19 +434,6 @@ impl CellBus for EthercatBus {
         *inputs = fresh;
         Ok(())
     }
-}
-
-/// `CLOCK_MONOTONIC` in nanoseconds: the bus clock the HAL's stamps are in (lib.rs).
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Role and identity of every position, index 0 unused.
