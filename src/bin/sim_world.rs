@@ -222,6 +222,13 @@ fn main() -> anyhow::Result<()> {
 
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
         let tick = pacer.wait();
+        // A world no master can reach is no plant: stop, and say why at exit.
+        if let ControllerSide::Ethercat { server, .. } = &side
+            && server.is_finished()
+        {
+            eprintln!("sim-world: the EtherCAT server stopped; stopping the world");
+            break;
+        }
         let outputs = match &side {
             ControllerSide::SimBus { outputs_rx, .. } => node::newest(outputs_rx, 4)?,
             ControllerSide::Ethercat { segment, epoch, .. } => {
