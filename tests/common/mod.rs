@@ -64,31 +64,26 @@ pub struct Proc {
 impl Proc {
     /// Starts workspace binary `name` with `args`, stderr captured.
     pub fn spawn(name: &str, args: &[&str]) -> Self {
-        let child = Command::new(bin(name))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
-        Self {
-            name: name.to_string(),
-            child,
-        }
+        let mut cmd = Command::new(bin(name));
+        cmd.args(args);
+        Self::start(name, cmd)
     }
 
     /// Starts workspace binary `name` with `args` inside network namespace `netns` (through
     /// `ip netns exec`, which execs it: the child is the binary itself).
     pub fn spawn_in_netns(netns: &str, name: &str, args: &[&str]) -> Self {
-        let child = Command::new("ip")
-            .args(["netns", "exec", netns])
-            .arg(bin(name))
-            .args(args)
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", netns]).arg(bin(name)).args(args);
+        Self::start(name, cmd)
+    }
+
+    fn start(name: &str, mut cmd: Command) -> Self {
+        let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("starting {name} in {netns}: {e}"));
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
         Self {
             name: name.to_string(),
             child,

@@ -172,7 +172,7 @@ impl Error for EthercatError {
     }
 }
 
-/// Offsets of one device's PDOs in SOEM's I/O map.
+/// Offsets of one drive's PDOs in SOEM's I/O map.
 #[derive(Debug, Clone, Copy, Default)]
 struct Slot {
     out_at: usize,
@@ -185,7 +185,8 @@ pub struct EthercatBus {
     ctx: Box<Ctx>,
     cfg: MasterConfig,
     drives: [[Slot; NUM_JOINTS]; NUM_ARMS],
-    fts: [Slot; NUM_ARMS],
+    /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs).
+    fts: [usize; NUM_ARMS],
     expected_wkc: i32,
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
     outputs_len: usize,
@@ -260,7 +261,7 @@ impl EthercatBus {
         let base = ctx.io_map.as_ptr() as usize;
         let offset = |p: &[u8]| p.as_ptr() as usize - base;
         let mut drives = [[Slot::default(); NUM_JOINTS]; NUM_ARMS];
-        let mut fts = [Slot::default(); NUM_ARMS];
+        let mut fts = [0usize; NUM_ARMS];
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let s = &ctx.slaves()[position];
             let (want_out, want_in) = if *role == "drive" {
@@ -289,11 +290,8 @@ impl EthercatBus {
                 };
             }
         }
-        for (slot, &p) in fts.iter_mut().zip(&cfg.layout.ft_positions) {
-            *slot = Slot {
-                out_at: 0,
-                in_at: offset(ctx.slaves()[usize::from(p)].inputs()),
-            };
+        for (at, &p) in fts.iter_mut().zip(&cfg.layout.ft_positions) {
+            *at = offset(ctx.slaves()[usize::from(p)].inputs());
         }
         let group = &ctx.groups()[0];
         let expected_wkc = 2 * i32::from(group.outputs_wkc()) + i32::from(group.inputs_wkc());
@@ -425,7 +423,7 @@ impl CellBus for EthercatBus {
                 buf.copy_from_slice(&self.ctx.io_map[at..at + DRIVE_INPUT_BYTES]);
                 fresh.drives[a][j] = s.decode_drive_input(&buf);
             }
-            let at = self.fts[a].in_at;
+            let at = self.fts[a];
             let mut buf = [0u8; FT_INPUT_BYTES];
             buf.copy_from_slice(&self.ctx.io_map[at..at + FT_INPUT_BYTES]);
             fresh.ft[a] = s.decode_ft_input(&buf);
