@@ -15,7 +15,7 @@ mod common;
 use common::cell::Seat;
 use common::{Proc, unique_prefix};
 use hal::kinematics::pose_delta;
-use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, Pose, ServoLaw};
+use ipc_types::{CommandKind, ControllerMode, DriveState, NUM_ARMS, Pose, ServoLaw};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use std::process::Command;
 use std::time::Duration;
@@ -165,6 +165,16 @@ fn over_ethercat_the_controller_servos_a_killed_one_leaves_the_arms_stopped_and_
         UP
     ));
     assert!(seat.wait(UP, |s| s.mode() == Some(ControllerMode::Idle)));
+    // The controller is idle as soon as it accepts the reset; the drives leave Fault a few
+    // cycles later (the reset edge goes out, the answering statusword comes back one exchange
+    // after). Arming before that finds the fault again, so wait for the drives.
+    assert!(
+        seat.wait(UP, |s| s.state.is_some_and(|st| st
+            .arms
+            .iter()
+            .all(|a| a.drive_state != DriveState::Fault as u8))),
+        "the drives never left Fault after the reset"
+    );
     assert!(seat.controller_until_accepted(
         CommandKind::Arm,
         ServoLaw::Cnn,
