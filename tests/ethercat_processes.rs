@@ -15,7 +15,7 @@ mod common;
 use common::cell::Seat;
 use common::{Proc, unique_prefix};
 use hal::kinematics::pose_delta;
-use ipc_types::{CommandKind, ControllerMode, DriveState, NUM_ARMS, Pose, ServoLaw};
+use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, Pose, ServoLaw};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use std::process::Command;
 use std::time::Duration;
@@ -139,8 +139,9 @@ fn over_ethercat_the_controller_servos_a_killed_one_leaves_the_arms_stopped_and_
     seat.assert_arms_stopped_without_controller();
 
     // A new master re-enumerates the segment from INIT and comes up idle. The drives latched
-    // their watchdog fault: arming finds it (fault), the operator's reset clears it (CiA 402
-    // fault reset through the PDOs), and arming again enables them.
+    // their watchdog fault: arming is refused while they report it (no fault of the new
+    // controller's), the operator's reset in idle clears it (CiA 402 fault reset through the
+    // PDOs), and arming is accepted once the drives have left Fault.
     let cycles_before = seat.status.expect("status").cycles;
     let _ctl2 = Proc::spawn_in_netns(
         ns.name(),
@@ -148,39 +149,7 @@ fn over_ethercat_the_controller_servos_a_killed_one_leaves_the_arms_stopped_and_
         &["--config", cfg, "--prefix", &prefix],
     );
     seat.assert_restarted_idle(cycles_before, UP);
-    assert!(seat.controller_until_accepted(
-        CommandKind::Arm,
-        ServoLaw::Cnn,
-        [Pose::default(); 2],
-        UP
-    ));
-    assert!(
-        seat.wait(UP, |s| s.mode() == Some(ControllerMode::Fault)),
-        "arming drives that latched a watchdog fault must report the fault"
-    );
-    assert!(seat.controller_until_accepted(
-        CommandKind::Reset,
-        ServoLaw::Cnn,
-        [Pose::default(); 2],
-        UP
-    ));
-    assert!(seat.wait(UP, |s| s.mode() == Some(ControllerMode::Idle)));
-    // The controller is idle as soon as it accepts the reset; the drives leave Fault a few
-    // cycles later (the reset edge goes out, the answering statusword comes back one exchange
-    // after). Arming before that finds the fault again, so wait for the drives.
-    assert!(
-        seat.wait(UP, |s| s.state.is_some_and(|st| st
-            .arms
-            .iter()
-            .all(|a| a.drive_state != DriveState::Fault as u8))),
-        "the drives never left Fault after the reset"
-    );
-    assert!(seat.controller_until_accepted(
-        CommandKind::Arm,
-        ServoLaw::Cnn,
-        [Pose::default(); 2],
-        UP
-    ));
+    seat.assert_latched_drive_faults_cleared_by_reset(UP);
     assert!(
         seat.wait(UP, |s| s.mode() == Some(ControllerMode::Enabled)),
         "after a reset the restarted master could not enable the drives"

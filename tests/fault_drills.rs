@@ -95,6 +95,12 @@ fn a_killed_controller_leaves_the_arms_stopped_by_the_drive_watchdog_and_restart
     let cycles_before = seat.status.unwrap().cycles;
     let _ctl2 = controller(&prefix);
     seat.assert_restarted_idle(cycles_before, UP);
+    // The drives latched their watchdog fault; the operator clears it and arms again.
+    seat.assert_latched_drive_faults_cleared_by_reset(UP);
+    assert!(
+        seat.wait(UP, |s| s.mode() == Some(ControllerMode::Enabled)),
+        "after a reset the restarted controller could not enable the drives"
+    );
 }
 
 #[test]

@@ -546,7 +546,8 @@ pub enum RejectReason {
     SchemaMismatch = 3,
     /// A goal outside the configured task space or not finite.
     BadArgument = 4,
-    /// The process cannot do this now (no target captured, no frames yet).
+    /// The process cannot do this now (no target captured, no frames yet, a drive reports
+    /// Fault: reset it first).
     NotReady = 5,
 }
 

@@ -19,6 +19,13 @@
 //!    +----Disarm-----+----------------------|--+----Disarm-----+
 //!   any --fault--> Fault --Reset--> Idle;  any --Shutdown--> rest, disable, exit
 //! ```
+//!
+//! Arm is refused ([`RejectReason::NotReady`]) while a drive reports Fault: after a Reset the
+//! drives leave Fault only once the fault-reset edge has reached them and their statusword
+//! has come back, and arming before that would only trip the fault again. Reset is also
+//! accepted in Idle while a drive reports Fault (a restarted controller finds the drives its
+//! predecessor's watchdog tripped), so that the operator can clear them without a fault of
+//! the controller's own.
 
 use hal::kinematics::{ArmModel, isometry_to_pose};
 use hal::{FtReading, JointFeedback, PowerRequest};
@@ -151,6 +158,8 @@ pub struct Controller {
     pending_power: [Option<PowerRequest>; NUM_ARMS],
     enable_requested_ns: Option<u64>,
     drives_up: bool,
+    /// Arms of which a drive reported Fault in the newest feedback.
+    drive_fault: [bool; NUM_ARMS],
     shutdown: bool,
     shutdown_complete: bool,
     consecutive_hal_errors: u32,
@@ -211,6 +220,7 @@ impl Controller {
             pending_power: [None; NUM_ARMS],
             enable_requested_ns: None,
             drives_up: false,
+            drive_fault: [false; NUM_ARMS],
             shutdown: false,
             shutdown_complete: false,
             consecutive_hal_errors: 0,
@@ -361,6 +371,7 @@ impl Controller {
             CommandKind::Ping => (true, RejectReason::None),
             CommandKind::CaptureTarget => (false, RejectReason::WrongMode),
             CommandKind::Arm => match self.mode {
+                M::Idle if self.drive_fault.iter().any(|f| *f) => (false, RejectReason::NotReady),
                 M::Idle => {
                     self.mode = M::Enabled;
                     self.request_power(PowerRequest::Enable);
@@ -393,7 +404,9 @@ impl Controller {
                 (true, RejectReason::None)
             }
             CommandKind::Reset => {
-                if self.mode != M::Fault {
+                let idle_faulted_drives =
+                    self.mode == M::Idle && self.drive_fault.iter().any(|f| *f);
+                if self.mode != M::Fault && !idle_faulted_drives {
                     return (false, RejectReason::WrongMode);
                 }
                 self.mode = M::Idle;
@@ -545,6 +558,9 @@ impl Controller {
         self.cycle += 1;
         let mut bits = 0u32;
         self.out.reply = None;
+        for (f, arm) in self.drive_fault.iter_mut().zip(&inputs.arms) {
+            *f = arm.joints.state == DriveState::Fault;
+        }
         if let Some(cmd) = &inputs.command {
             let r = self.handle_command(cmd);
             self.out.reply = Some(r);
@@ -602,8 +618,8 @@ impl Controller {
             self.check_ft(a, &inputs.arms[a].ft);
             // A drive that faults while powered by us is a fault of ours. Drives found faulted
             // while idle (a previous controller died and their watchdog tripped) are shown in
-            // the state's drive_state; arming them then fails its enable timeout, and Reset
-            // clears them, so a restarted controller still comes up idle.
+            // the state's drive_state and are not: Arm is refused until a Reset clears them,
+            // so a restarted controller still comes up idle.
             if fb.state == DriveState::Fault
                 && matches!(
                     self.mode,

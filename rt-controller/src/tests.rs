@@ -5,7 +5,9 @@
 use core::f64::consts::PI;
 
 use hal::kinematics::reference;
-use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, Pose, ServoLaw, axis, fault, safety};
+use ipc_types::{
+    CommandKind, ControllerMode, NUM_ARMS, Pose, RejectReason, ServoLaw, axis, fault, safety,
+};
 
 use crate::config::Params;
 use crate::controller::HoldReason;
@@ -572,13 +574,13 @@ fn state_machine_follows_the_operator() {
     bad.schema_version += 1;
     assert_eq!(
         r.controller.handle_command(&bad).reason,
-        ipc_types::RejectReason::SchemaMismatch as u32
+        RejectReason::SchemaMismatch as u32
     );
     let mut unknown = c(CommandKind::Arm);
     unknown.kind = 99;
     assert_eq!(
         r.controller.handle_command(&unknown).reason,
-        ipc_types::RejectReason::UnknownCode as u32
+        RejectReason::UnknownCode as u32
     );
     run_cycles(&mut r, 3, |_| {});
     assert_eq!(
@@ -588,7 +590,7 @@ fn state_machine_follows_the_operator() {
     // Servo before the drives report enabled: not ready.
     assert_eq!(
         ctl(&mut r, CommandKind::Servo).reason,
-        ipc_types::RejectReason::NotReady as u32
+        RejectReason::NotReady as u32
     );
     run_cycles(&mut r, 10, |_| {});
     assert!(
@@ -651,24 +653,107 @@ fn state_machine_follows_the_operator() {
 #[test]
 fn a_drive_that_never_enables_faults() {
     let mut p = default_params();
-    p.enable_timeout_ns = 50_000_000;
+    // Enabling walks three CiA 402 transitions, one per cycle: a timeout of less than one
+    // cycle is a drive that does not come up in time.
+    p.enable_timeout_ns = p.period_ns / 2;
     let mut r = runner(p, [Z, Z], [Z, Z]);
-    // Joint 3 of arm B is stuck in fault.
-    r.cell.cell.bus_mut().devices[1][3].raise_fault(0x1234);
     run_cycles(&mut r, 2, |_| {});
-    // Idle and unpowered, a faulted drive is not the controller's fault (a restarted
-    // controller finds the drives its predecessor's watchdog tripped): it stays idle...
+    let arm = command(CommandKind::Arm, ServoLaw::Cnn);
+    assert_eq!(r.controller.handle_command(&arm).accepted, 1);
+    run_cycles(&mut r, 10, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Fault);
+    assert!(r.controller.fault_bits() & fault::DRIVE_FAULT != 0);
+}
+
+#[test]
+fn drives_found_faulted_in_idle_refuse_arm_until_a_reset_clears_them() {
+    let mut r = runner(default_params(), [Z, Z], [Z, Z]);
+    // Joint 3 of arm B latched a fault before this controller came up (its predecessor's
+    // watchdog tripped).
+    let dev = &mut r.cell.cell.bus_mut().devices[1][3];
+    dev.raise_fault(0x8130);
+    dev.finish_fault_reaction();
+    run_cycles(&mut r, 2, |_| {});
+    // Idle and unpowered, a faulted drive is not the controller's fault: it stays idle...
     assert_eq!(
         r.controller.mode(),
         ControllerMode::Idle,
         "drive fault seen in idle"
     );
-    // ...and arming a drive that never enables faults on the enable timeout.
+    assert_eq!(r.controller.fault_bits(), 0);
+    // ...and refuses to arm it, without faulting.
+    let arm = command(CommandKind::Arm, ServoLaw::Cnn);
+    let reply = r.controller.handle_command(&arm);
+    assert_eq!(
+        (reply.accepted, reply.reason),
+        (0, RejectReason::NotReady as u32)
+    );
+    run_cycles(&mut r, 5, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Idle);
+    // Reset is accepted in idle while a drive reports Fault; the drive leaves Fault once the
+    // fault-reset edge reached it, and only then does Arm go through.
+    let reset = command(CommandKind::Reset, ServoLaw::Cnn);
+    assert_eq!(r.controller.handle_command(&reset).accepted, 1);
+    assert_eq!(r.controller.mode(), ControllerMode::Idle);
+    run_cycles(&mut r, 5, |_| {});
+    assert_ne!(
+        r.cell.cell.bus().devices[1][3].state(),
+        hal::cia402::State::Fault
+    );
+    assert_eq!(r.controller.handle_command(&arm).accepted, 1);
+    run_cycles(&mut r, 10, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Enabled);
+    assert_eq!(r.controller.fault_bits(), 0);
+    // Without a faulted drive, Reset in idle has nothing to clear.
+    assert_eq!(
+        r.controller
+            .handle_command(&command(CommandKind::Disarm, ServoLaw::Cnn))
+            .accepted,
+        1
+    );
+    run_cycles(&mut r, 2, |_| {});
+    let reply = r.controller.handle_command(&reset);
+    assert_eq!(
+        (reply.accepted, reply.reason),
+        (0, RejectReason::WrongMode as u32)
+    );
+}
+
+#[test]
+fn arm_right_after_a_reset_waits_for_the_drives_to_leave_fault() {
+    let mut r = runner(default_params(), [Z, Z], [Z, Z]);
     let arm = command(CommandKind::Arm, ServoLaw::Cnn);
     assert_eq!(r.controller.handle_command(&arm).accepted, 1);
-    run_cycles(&mut r, 100, |_| {});
+    run_cycles(&mut r, 10, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Enabled);
+    // A drive faults while powered: a fault of the controller's.
+    let dev = &mut r.cell.cell.bus_mut().devices[0][1];
+    dev.raise_fault(0x7500);
+    dev.finish_fault_reaction();
+    run_cycles(&mut r, 5, |_| {});
     assert_eq!(r.controller.mode(), ControllerMode::Fault);
-    assert!(r.controller.fault_bits() & fault::DRIVE_FAULT != 0);
+    // Reset and Arm back to back, before the reset edge went out: Arm is refused, not
+    // accepted into a second fault.
+    let reset = command(CommandKind::Reset, ServoLaw::Cnn);
+    assert_eq!(r.controller.handle_command(&reset).accepted, 1);
+    assert_eq!(r.controller.mode(), ControllerMode::Idle);
+    let reply = r.controller.handle_command(&arm);
+    assert_eq!(
+        (reply.accepted, reply.reason),
+        (0, RejectReason::NotReady as u32)
+    );
+    let mut accepted = false;
+    for _ in 0..20 {
+        run_cycles(&mut r, 1, |_| {});
+        if r.controller.handle_command(&arm).accepted == 1 {
+            accepted = true;
+            break;
+        }
+    }
+    assert!(accepted, "Arm was never accepted after the reset");
+    run_cycles(&mut r, 10, |_| {});
+    assert_eq!(r.controller.mode(), ControllerMode::Enabled);
+    assert_eq!(r.controller.fault_bits(), 0);
 }
 
 // ---- PBVS and IBVS ----

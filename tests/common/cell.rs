@@ -10,8 +10,8 @@ use ipc_types::services::{
     SIM_TRUTH,
 };
 use ipc_types::{
-    CommandKind, CommandReply, ControllerMode, ControllerStatus, OperatorCommand, Pose,
-    PoseCorrection, RobotState, ServoLaw, SimTruth,
+    CommandKind, CommandReply, ControllerMode, ControllerStatus, DriveState, OperatorCommand, Pose,
+    PoseCorrection, RejectReason, RobotState, ServoLaw, SimTruth,
 };
 use std::time::{Duration, Instant};
 
@@ -122,6 +122,44 @@ impl Seat {
             self.mode(),
             Some(ControllerMode::Idle),
             "a restarted controller must come up idle"
+        );
+    }
+
+    /// For a restarted controller that found the drives' latched watchdog fault: Arm is
+    /// refused while a drive reports Fault (the controller stays idle, no fault of its own),
+    /// Reset in idle is accepted, and Arm goes through once the drives have left Fault.
+    pub fn assert_latched_drive_faults_cleared_by_reset(&mut self, timeout: Duration) {
+        assert!(
+            self.wait(timeout, |s| s.state.is_some_and(|st| st
+                .arms
+                .iter()
+                .any(|a| a.drive_state == DriveState::Fault as u8))),
+            "the drives did not report their latched watchdog fault to the new controller"
+        );
+        let refused = self
+            .controller(CommandKind::Arm, ServoLaw::Cnn, [Pose::default(); 2])
+            .expect("a reply to Arm");
+        assert_eq!(
+            (refused.accepted, refused.reason),
+            (0, RejectReason::NotReady as u32),
+            "arming drives that report Fault must be refused"
+        );
+        self.poll();
+        assert_eq!(self.mode(), Some(ControllerMode::Idle));
+        assert!(self.controller_until_accepted(
+            CommandKind::Reset,
+            ServoLaw::Cnn,
+            [Pose::default(); 2],
+            timeout
+        ));
+        assert!(
+            self.controller_until_accepted(
+                CommandKind::Arm,
+                ServoLaw::Cnn,
+                [Pose::default(); 2],
+                timeout
+            ),
+            "Arm never accepted after the reset"
         );
     }
 
