@@ -2,9 +2,10 @@
 //!
 //! A correction refers to the pose at its image's capture time; [`PoseHistory::at`] looks
 //! that pose up (interpolated between the two cycles around the stamp) so that
-//! `r* = r(t_image) + delta`. Capacity is a const; nothing allocates.
+//! `r* = r(t_image) + delta`. Capacity is a const (a `heapless::Deque`); nothing allocates.
 
 use hal::kinematics::wrap_angle;
+use heapless::Deque;
 use ipc_types::POSE_DIM;
 
 /// Cycles of history the controller keeps per arm (the config checks the stale timeout fits).
@@ -24,11 +25,8 @@ pub enum LookupError {
 /// Poses `[x, y, z, rx, ry, rz]` with their stamps, oldest overwritten first.
 #[derive(Debug, Clone)]
 pub struct PoseHistory<const N: usize> {
-    stamps: [u64; N],
-    poses: [[f64; POSE_DIM]; N],
-    /// Index of the next write.
-    head: usize,
-    len: usize,
+    /// `(stamp_ns, pose)`, oldest first.
+    entries: Deque<(u64, [f64; POSE_DIM]), N>,
 }
 
 impl<const N: usize> Default for PoseHistory<N> {
@@ -41,27 +39,23 @@ impl<const N: usize> PoseHistory<N> {
     /// An empty history.
     pub const fn new() -> Self {
         Self {
-            stamps: [0; N],
-            poses: [[0.0; POSE_DIM]; N],
-            head: 0,
-            len: 0,
+            entries: Deque::new(),
         }
     }
 
     /// Forgets everything.
     pub fn clear(&mut self) {
-        self.head = 0;
-        self.len = 0;
+        self.entries.clear();
     }
 
     /// Entries held.
     pub fn len(&self) -> usize {
-        self.len
+        self.entries.len()
     }
 
     /// True when nothing is held.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.entries.is_empty()
     }
 
     /// Records `pose` at `stamp_ns`. Stamps must not decrease; an older stamp than the newest
@@ -70,26 +64,23 @@ impl<const N: usize> PoseHistory<N> {
         if N == 0 {
             return;
         }
-        if let Some((newest, _)) = self.get(self.len.wrapping_sub(1))
-            && stamp_ns < newest
+        if self
+            .entries
+            .back()
+            .is_some_and(|(newest, _)| stamp_ns < *newest)
         {
             self.clear();
         }
-        self.stamps[self.head] = stamp_ns;
-        self.poses[self.head] = pose;
-        self.head = (self.head + 1) % N;
-        if self.len < N {
-            self.len += 1;
+        if self.entries.is_full() {
+            self.entries.pop_front();
         }
+        // Not full after the pop: the push cannot fail.
+        let _ = self.entries.push_back((stamp_ns, pose));
     }
 
     /// The `i`-th oldest entry.
     fn get(&self, i: usize) -> Option<(u64, &[f64; POSE_DIM])> {
-        if i >= self.len {
-            return None;
-        }
-        let idx = (self.head + N - self.len + i) % N;
-        Some((self.stamps[idx], &self.poses[idx]))
+        self.entries.get(i).map(|(s, p)| (*s, p))
     }
 
     /// The pose at `stamp_ns`, linearly interpolated between the entries around it (angles
@@ -100,7 +91,7 @@ impl<const N: usize> PoseHistory<N> {
     /// [`LookupError`] when the stamp is not covered.
     pub fn at(&self, stamp_ns: u64, slack_ns: u64) -> Result<[f64; POSE_DIM], LookupError> {
         let (oldest, first) = self.get(0).ok_or(LookupError::Empty)?;
-        let (newest, last) = self.get(self.len - 1).ok_or(LookupError::Empty)?;
+        let (newest, last) = self.get(self.len() - 1).ok_or(LookupError::Empty)?;
         if stamp_ns < oldest {
             return Err(LookupError::TooOld);
         }
@@ -115,7 +106,7 @@ impl<const N: usize> PoseHistory<N> {
             return Ok(*first);
         }
         // Binary search for the last entry with stamp <= stamp_ns: O(log N), bounded.
-        let (mut lo, mut hi) = (0usize, self.len - 1);
+        let (mut lo, mut hi) = (0usize, self.len() - 1);
         while hi - lo > 1 {
             let mid = lo + (hi - lo) / 2;
             match self.get(mid) {

@@ -212,10 +212,9 @@ pub const FAULT_LOG_CAPACITY: usize = 32;
 
 /// A fixed-capacity log of faults: the first [`FAULT_LOG_CAPACITY`] since start-up are kept
 /// (the first fault is the one that explains the rest), later ones only counted.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FaultLog {
-    entries: [FaultRecord; FAULT_LOG_CAPACITY],
-    len: usize,
+    entries: heapless::Vec<FaultRecord, FAULT_LOG_CAPACITY>,
     dropped: u64,
 }
 
@@ -228,31 +227,21 @@ impl Default for FaultLog {
 impl FaultLog {
     pub const fn new() -> Self {
         Self {
-            entries: [FaultRecord {
-                stamp_ns: 0,
-                cause: 0,
-                arm: 0,
-                joint: 0,
-                value: 0.0,
-            }; FAULT_LOG_CAPACITY],
-            len: 0,
+            entries: heapless::Vec::new(),
             dropped: 0,
         }
     }
 
     /// Records `r`, or counts it when full.
     pub fn push(&mut self, r: FaultRecord) {
-        if self.len < FAULT_LOG_CAPACITY {
-            self.entries[self.len] = r;
-            self.len += 1;
-        } else {
+        if self.entries.push(r).is_err() {
             self.dropped += 1;
         }
     }
 
     /// The recorded faults, oldest first.
     pub fn entries(&self) -> &[FaultRecord] {
-        &self.entries[..self.len]
+        &self.entries
     }
 
     /// Faults that did not fit.
