@@ -45,10 +45,11 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 set -x
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
-cargo clippy -p rt-controller --features ethercat --bins -- -D warnings
+cargo clippy -p rt-controller --features ethercat,can --bins -- -D warnings
+cargo clippy -p hal --features socketcan --all-targets -- -D warnings
 # The multi-process tests start the real binaries: build them first, rt-controller with its
-# EtherCAT backend for tests/ethercat_processes.rs (the same features for the tests, or cargo
-# would rebuild the binary without it).
-cargo build --workspace --bins --features rt-controller/ethercat
-cargo test --workspace --features rt-controller/ethercat
+# EtherCAT backend for tests/ethercat_processes.rs and its CAN F/T link (the same features for
+# the tests, or cargo would rebuild the binary without them).
+cargo build --workspace --bins --features rt-controller/ethercat,rt-controller/can
+cargo test --workspace --features rt-controller/ethercat,rt-controller/can
 cargo bench --workspace --no-run

@@ -21,7 +21,8 @@
 //! # Features
 //! - `ethercat`: EtherCAT master backend via SOEM (GPL-2.0-only: a binary built with it and
 //!   distributed is GPL-2.0).
-//! - `socketcan`: CANopen master backend over Linux SocketCAN.
+//! - `socketcan`: [`can::socket::SocketCan`], the CAN transport over Linux SocketCAN (the F/T
+//!   sensors on CAN, [`can::CanFt`]).
 //! - `sim-bus`: `sim_bus::SimBusClient`, the [`CellBus`] to the simulated world process
 //!   over iceoryx2.
 //!
@@ -31,10 +32,12 @@
 //! - [`cell`]: [`cell::Cell`], the process image over any [`CellBus`], with per-arm views that
 //!   implement [`DriveGroup`] and [`ForceTorqueSensor`].
 //! - [`conformance`]: the trait contracts as checks, run against every backend's tests.
+//! - [`can`]: the F/T sensors on CAN (ATI's protocol) beside any drive bus, [`can::CanFt`].
 //! - [`ethercat`]: the cell's EtherCAT slaves and their PDOs; with feature `ethercat` the
 //!   SOEM master, [`ethercat::master::EthercatBus`].
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
+pub mod can;
 pub mod cell;
 pub mod cia402;
 pub mod conformance;
@@ -80,6 +83,13 @@ pub enum ErrorKind {
 pub trait Error: core::fmt::Debug {
     /// The kind of this error.
     fn kind(&self) -> ErrorKind;
+}
+
+/// A transport that cannot fail (an in-memory test bus).
+impl Error for core::convert::Infallible {
+    fn kind(&self) -> ErrorKind {
+        match *self {}
+    }
 }
 
 impl Error for ErrorKind {

@@ -488,6 +488,54 @@ pub struct HalConfig {
     pub ethercat: Option<EthercatBackend>,
     #[serde(default)]
     pub canopen: Option<CanopenBackend>,
+    /// The F/T sensors on CAN: when present their readings replace the drive bus's.
+    #[serde(default)]
+    pub can_ft: Option<CanFtBackend>,
+}
+
+/// The two force/torque sensors on a CAN bus (ATI's CAN protocol, `hal::can::CanFt` over
+/// SocketCAN; the binary needs the `can` feature), read beside any drive backend.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanFtBackend {
+    pub interface: String,
+    /// Base identifier of arm A's and arm B's sensor (each answers on base + 5 and base + 6).
+    #[serde(default = "default_can_ft_base_ids")]
+    pub base_ids: [u16; NUM_ARMS],
+    /// Sensor counts per newton and per newton metre (int16 on the wire).
+    #[serde(default = "default_can_counts_per_force")]
+    pub counts_per_force: f64,
+    #[serde(default = "default_can_counts_per_torque")]
+    pub counts_per_torque: f64,
+    /// How long an exchange waits for the replies after the drive bus's exchange, us.
+    #[serde(default = "default_receive_timeout_us")]
+    pub receive_timeout_us: f64,
+}
+
+fn default_can_ft_base_ids() -> [u16; NUM_ARMS] {
+    [0x100, 0x110]
+}
+
+fn default_can_counts_per_force() -> f64 {
+    hal::can::ati::Scaling::SIM.counts_per_force
+}
+
+fn default_can_counts_per_torque() -> f64 {
+    hal::can::ati::Scaling::SIM.counts_per_torque
+}
+
+impl CanFtBackend {
+    /// The `hal::can` configuration (checked by [`Config::validate`]).
+    pub fn can_ft_config(&self) -> hal::can::CanFtConfig {
+        hal::can::CanFtConfig {
+            base_ids: self.base_ids,
+            scaling: [hal::can::ati::Scaling {
+                counts_per_force: self.counts_per_force,
+                counts_per_torque: self.counts_per_torque,
+            }; NUM_ARMS],
+            receive_timeout: std::time::Duration::from_secs_f64(self.receive_timeout_us * 1e-6),
+        }
+    }
 }
 
 /// The simulated cell, stepped in lockstep inside the controller process.
@@ -1012,6 +1060,9 @@ impl Config {
         if let Some(e) = &h.ethercat {
             self.validate_ethercat(&c, e)?;
         }
+        if let Some(e) = &h.can_ft {
+            self.validate_can_ft(&c, e)?;
+        }
         if let Some(e) = &h.canopen
             && e.interface.is_empty()
         {
@@ -1097,6 +1148,44 @@ impl Config {
             " us (one control period)",
         )?;
         Ok(())
+    }
+
+    fn validate_can_ft(&self, c: &Checker<'_>, e: &CanFtBackend) -> Result<(), ConfigError> {
+        if e.interface.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                file: c.file.to_owned(),
+                path: "hal.can_ft.interface".to_owned(),
+                value: "\"\"".to_owned(),
+                expected: "a CAN interface name".to_owned(),
+            });
+        }
+        c.positive(
+            "hal.can_ft.counts_per_force",
+            e.counts_per_force,
+            1e6,
+            " counts/N",
+        )?;
+        c.positive(
+            "hal.can_ft.counts_per_torque",
+            e.counts_per_torque,
+            1e8,
+            " counts/N m",
+        )?;
+        let period_us = 1e6 / f64::from(self.rate_hz);
+        c.positive(
+            "hal.can_ft.receive_timeout_us",
+            e.receive_timeout_us,
+            period_us,
+            " us (one control period)",
+        )?;
+        e.can_ft_config()
+            .check()
+            .map_err(|why| ConfigError::OutOfRange {
+                file: c.file.to_owned(),
+                path: "hal.can_ft.base_ids".to_owned(),
+                value: format!("[{:#05x}, {:#05x}]", e.base_ids[0], e.base_ids[1]),
+                expected: why,
+            })
     }
 
     fn validate_pose(&self, c: &Checker<'_>, path: &str, p: &PoseMmDeg) -> Result<(), ConfigError> {
@@ -1547,6 +1636,32 @@ mod tests {
         ));
         assert!(e.contains("hal.ethercat.receive_timeout_us"), "{e}");
         assert!(e.contains("one control period"), "{e}");
+    }
+
+    #[test]
+    fn a_can_ft_section_is_checked_and_defaults_to_the_simulators_sensors() {
+        let text = |section: &str| sim_text() + "\n[hal.can_ft]\n" + section;
+        let c = Config::parse(&text("interface = \"can0\"\n"), "test.toml").expect("valid");
+        let e = c.hal.can_ft.as_ref().expect("section");
+        assert_eq!(e.base_ids, [0x100, 0x110]);
+        assert_eq!(e.can_ft_config().scaling[1], hal::can::ati::Scaling::SIM);
+        let e = err_of(&text("interface = \"can0\"\nbase_ids = [256, 260]\n"));
+        assert!(
+            e.contains("hal.can_ft.base_ids") && e.contains("[0x100, 0x104]"),
+            "{e}"
+        );
+        assert!(e.contains("overlap"), "{e}");
+        let e = err_of(&text("interface = \"can0\"\nbase_ids = [256, 2047]\n"));
+        assert!(e.contains("arm 1") && e.contains("11 bits"), "{e}");
+        let e = err_of(&text("interface = \"\"\n"));
+        assert!(e.contains("hal.can_ft.interface"), "{e}");
+        let e = err_of(&text("interface = \"can0\"\nreceive_timeout_us = 2000.0\n"));
+        assert!(
+            e.contains("hal.can_ft.receive_timeout_us") && e.contains("one control period"),
+            "{e}"
+        );
+        let e = err_of(&text("interface = \"can0\"\ncounts_per_force = -1.0\n"));
+        assert!(e.contains("hal.can_ft.counts_per_force"), "{e}");
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! ```
 //!
 //! Start-up order: load and validate the whole configuration (nothing moves on a bad one),
-//! open every iceoryx2 port and the HAL backend, then apply the real-time settings
+//! open the F/T sensors' CAN interface if `[hal.can_ft]` asks for it, every iceoryx2 port and
+//! the HAL backend, then apply the real-time settings
 //! (`mlockall` after the shared memory is mapped), then run the loop. At exit it prints the
 //! loop summary and, with `--json`, writes it.
 
@@ -49,6 +50,8 @@ fn main() -> anyhow::Result<()> {
     // Everything is checked before any port opens or any drive is enabled.
     let config = Config::load(&args.config)?;
     let period_ns = config.params().period_ns;
+    // The F/T sensors' CAN interface opens first: on a machine without it, nothing else starts.
+    let can = can::open(&args, &config)?;
     let stop = ipc_types::node::install_stop_handlers();
 
     // The endpoint lives on a helper thread: iceoryx2 0.10 allocates per loaned sample, and
@@ -80,7 +83,7 @@ fn main() -> anyhow::Result<()> {
             let iox = ipc_types::node::config(args.prefix.as_deref())?;
             let bus = SimBusClient::open(&iox, "vservo-rt-controller-bus", mode, wait)
                 .context("rt-controller: opening the sim bus")?;
-            run(&args, &config, ipc, stop, bus, |bus| {
+            run_with(&args, &config, ipc, stop, bus, can, |bus| {
                 format!(
                     "longest sim-bus silence {:.1} ms, budget {:.1} ms",
                     bus.longest_silence().as_secs_f64() * 1e3,
@@ -108,7 +111,9 @@ fn main() -> anyhow::Result<()> {
                 ipc_types::NUM_ARMS * (ipc_types::NUM_JOINTS + 1),
                 bus.expected_wkc()
             );
-            run(&args, &config, ipc, stop, bus, |_| "EtherCAT".to_owned())
+            run_with(&args, &config, ipc, stop, bus, can, |_| {
+                "EtherCAT".to_owned()
+            })
         }
         #[cfg(not(feature = "ethercat"))]
         BackendName::Ethercat => bail!(
@@ -116,9 +121,43 @@ fn main() -> anyhow::Result<()> {
             args.config.display()
         ),
         BackendName::Canopen => bail!(
-            "{}: hal.backend = \"canopen\" is not built into this binary yet; expected \"sim\" or \"ethercat\"",
+            "{}: hal.backend = \"canopen\" (drives over CANopen) is not built; expected \"sim\" or \"ethercat\" (the F/T sensors on CAN beside either: [hal.can_ft])",
             args.config.display()
         ),
+    }
+}
+
+/// Runs the loop over `bus`, or, with `[hal.can_ft]`, over `bus` with the F/T sensors read
+/// on CAN (`hal::can::CanFt`).
+fn run_with<B: CellBus>(
+    args: &Args,
+    config: &Config,
+    ipc: ThreadedIpc,
+    stop: &'static AtomicBool,
+    bus: B,
+    can: Option<can::Link>,
+    describe: impl Fn(&B) -> String,
+) -> anyhow::Result<()> {
+    match can {
+        #[cfg(feature = "can")]
+        Some((socket, cfg)) => {
+            let bus = hal::can::CanFt::new(bus, socket, cfg).map_err(anyhow::Error::msg)?;
+            run(args, config, ipc, stop, bus, |b| {
+                let s = b.stats();
+                let last = b
+                    .last_error()
+                    .map_or(String::new(), |e| format!(", the latest: {e}"));
+                format!(
+                    "{}; F/T over CAN: {} complete exchanges, {} with a sensor missing{last}",
+                    describe(b.inner()),
+                    s.complete,
+                    s.failed
+                )
+            })
+        }
+        #[cfg(not(feature = "can"))]
+        Some(never) => match never {},
+        None => run(args, config, ipc, stop, bus, describe),
     }
 }
 
@@ -209,5 +248,59 @@ mod ethercat {
             receive_timeout: Duration::from_secs_f64(e.receive_timeout_us * 1e-6),
             state_timeout: Duration::from_secs(5),
         })
+    }
+}
+
+/// The F/T sensors' CAN link from `[hal.can_ft]`.
+mod can {
+    use super::Args;
+    use rt_controller::config::Config;
+
+    #[cfg(feature = "can")]
+    pub type Link = (hal::can::socket::SocketCan, hal::can::CanFtConfig);
+    #[cfg(not(feature = "can"))]
+    pub type Link = std::convert::Infallible;
+
+    /// Opens the CAN interface of `[hal.can_ft]`, if the configuration has one.
+    #[cfg(feature = "can")]
+    pub fn open(args: &Args, config: &Config) -> anyhow::Result<Option<Link>> {
+        use anyhow::Context;
+        let Some(e) = &config.hal.can_ft else {
+            return Ok(None);
+        };
+        let cfg = e.can_ft_config();
+        let replies: Vec<u16> = cfg
+            .base_ids
+            .iter()
+            .flat_map(|b| {
+                [
+                    b + hal::can::ati::REPLY_A_OFFSET,
+                    b + hal::can::ati::REPLY_B_OFFSET,
+                ]
+            })
+            .collect();
+        let socket =
+            hal::can::socket::SocketCan::open(&e.interface, &replies).with_context(|| {
+                format!(
+                    "rt-controller: {}: [hal.can_ft] opening the F/T sensors' CAN interface",
+                    args.config.display()
+                )
+            })?;
+        eprintln!(
+            "rt-controller: F/T sensors on CAN {:?}, base ids {:#05x} and {:#05x}",
+            e.interface, cfg.base_ids[0], cfg.base_ids[1]
+        );
+        Ok(Some((socket, cfg)))
+    }
+
+    #[cfg(not(feature = "can"))]
+    pub fn open(args: &Args, config: &Config) -> anyhow::Result<Option<Link>> {
+        if config.hal.can_ft.is_some() {
+            anyhow::bail!(
+                "{}: [hal.can_ft] needs an rt-controller built with the `can` feature (SocketCAN): cargo build --release -p rt-controller --features can",
+                args.config.display()
+            );
+        }
+        Ok(None)
     }
 }

@@ -20,6 +20,8 @@
 //! - [`drive`]: a CiA 402 servo drive in cyclic synchronous velocity mode (lag, saturation,
 //!   encoder, watchdog, limit faults).
 //! - [`ft`]: a 6-axis force/torque sensor (bias, noise, saturation, status word).
+//! - [`can`]: the F/T sensors on an in-memory CAN bus ([`can::MemoryCan`], ATI's protocol),
+//!   the far end of [`hal::can::CanFt`].
 //! - [`ethercat`]: the cell as an EtherCAT segment, an emulator of its slaves that answers a
 //!   real master (SOEM) on a raw socket.
 //! - [`contact`]: the seam between world and fabric ([`contact::ContactModel`]), with a cheap
@@ -48,6 +50,7 @@
 //! ```
 
 pub mod camera;
+pub mod can;
 pub mod cloth;
 pub mod collect;
 pub mod contact;
