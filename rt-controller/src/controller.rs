@@ -443,6 +443,11 @@ impl Controller {
         if !self.pose_valid || !self.drives_up {
             return (false, RejectReason::NotReady);
         }
+        // The network reads both wrists' wrenches: a sensor that has not delivered a sample
+        // yet would feed it zeros.
+        if law == ServoLaw::Cnn && !self.ft_alive.iter().all(|a| *a) {
+            return (false, RejectReason::NotReady);
+        }
         let zero = ipc_types::Pose::default();
         let mut goals = self.reference;
         if matches!(law, ServoLaw::Pbvs | ServoLaw::Ibvs) {

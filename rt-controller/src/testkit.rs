@@ -55,6 +55,8 @@ pub struct PlantBus {
     pub t_ns: u64,
     pub wrench: [Wrench; NUM_ARMS],
     pub counter: u32,
+    /// Sensors whose sample counter moves (false: a sensor that never delivers a sample).
+    pub ft_live: [bool; NUM_ARMS],
 }
 
 impl PlantBus {
@@ -69,6 +71,7 @@ impl PlantBus {
             t_ns: 0,
             wrench: [Wrench::default(); NUM_ARMS],
             counter: 0,
+            ft_live: [true; NUM_ARMS],
         }
     }
 }
@@ -95,7 +98,9 @@ impl CellBus for PlantBus {
                 i.drives[a][j].velocity_rad_s = v;
             }
             i.ft[a].wrench = self.wrench[a];
-            i.ft[a].sample_counter = self.counter;
+            if self.ft_live[a] {
+                i.ft[a].sample_counter = self.counter;
+            }
         }
         i.schema_version = SCHEMA_VERSION;
         i.applied_seq = o.seq;

@@ -720,6 +720,36 @@ fn drives_found_faulted_in_idle_refuse_arm_until_a_reset_clears_them() {
 }
 
 #[test]
+fn the_cnn_law_waits_for_both_force_torque_sensors_to_deliver() {
+    let mut r = runner(default_params(), [Z, Z], [Z, Z]);
+    // Arm B's sensor never sends a sample (on CAN: it does not answer).
+    r.cell.cell.bus_mut().ft_live[1] = false;
+    let arm = command(CommandKind::Arm, ServoLaw::Cnn);
+    assert_eq!(r.controller.handle_command(&arm).accepted, 1);
+    run_cycles(&mut r, 10, |_| {});
+    let servo = command(CommandKind::Servo, ServoLaw::Cnn);
+    let reply = r.controller.handle_command(&servo);
+    assert_eq!(
+        (reply.accepted, reply.reason),
+        (0, RejectReason::NotReady as u32),
+        "the network must not servo on a wrench it never received"
+    );
+    // PBVS does not read the wrench: it may run.
+    let pbvs = command(CommandKind::Servo, ServoLaw::Pbvs);
+    assert_eq!(r.controller.handle_command(&pbvs).accepted, 1);
+    assert_eq!(
+        r.controller
+            .handle_command(&command(CommandKind::Stop, ServoLaw::Pbvs))
+            .accepted,
+        1
+    );
+    // Once it delivers, the network may servo.
+    r.cell.cell.bus_mut().ft_live[1] = true;
+    run_cycles(&mut r, 3, |_| {});
+    assert_eq!(r.controller.handle_command(&servo).accepted, 1);
+}
+
+#[test]
 fn arm_right_after_a_reset_waits_for_the_drives_to_leave_fault() {
     let mut r = runner(default_params(), [Z, Z], [Z, Z]);
     let arm = command(CommandKind::Arm, ServoLaw::Cnn);
