@@ -1062,6 +1062,16 @@ impl Config {
         }
         if let Some(e) = &h.can_ft {
             self.validate_can_ft(&c, e)?;
+            if let Some(ec) = &h.ethercat
+                && let Some(p) = ec.ft_positions
+            {
+                return Err(c.inconsistent(
+                    "hal.ethercat.ft_positions",
+                    format!("[{}, {}]", p[0], p[1]),
+                    format!("[hal.can_ft] interface = {:?}", e.interface),
+                    "no sensor positions on the EtherCAT line when the sensors are read over CAN",
+                ));
+            }
         }
         if let Some(e) = &h.canopen
             && e.interface.is_empty()
@@ -1662,6 +1672,17 @@ mod tests {
         );
         let e = err_of(&text("interface = \"can0\"\ncounts_per_force = -1.0\n"));
         assert!(e.contains("hal.can_ft.counts_per_force"), "{e}");
+        // The sensors are in one place: on CAN, not also on the EtherCAT line.
+        let both = ethercat_text("interface = \"ecm0\"\nft_positions = [13, 14]\n")
+            + "\n[hal.can_ft]\ninterface = \"can0\"\n";
+        let e = err_of(&both);
+        assert!(
+            e.contains("hal.ethercat.ft_positions") && e.contains("over CAN"),
+            "{e}"
+        );
+        let drives_only =
+            ethercat_text("interface = \"ecm0\"\n") + "\n[hal.can_ft]\ninterface = \"can0\"\n";
+        assert!(Config::parse(&drives_only, "test.toml").is_ok());
     }
 
     #[test]

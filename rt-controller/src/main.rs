@@ -98,7 +98,7 @@ fn main() -> anyhow::Result<()> {
                 .ethercat
                 .as_ref()
                 .context("hal.ethercat is required with backend = \"ethercat\"")?;
-            let bus = ethercat::open(e).with_context(|| {
+            let bus = ethercat::open(e, config.hal.can_ft.is_some()).with_context(|| {
                 format!(
                     "rt-controller: {}: bringing the EtherCAT segment on {:?} to OP",
                     args.config.display(),
@@ -108,7 +108,7 @@ fn main() -> anyhow::Result<()> {
             eprintln!(
                 "rt-controller: EtherCAT on {:?}: {} slaves in OP, working counter {}",
                 e.interface,
-                ipc_types::NUM_ARMS * (ipc_types::NUM_JOINTS + 1),
+                bus.layout().slave_count(),
                 bus.expected_wkc()
             );
             run_with(&args, &config, ipc, stop, bus, can, |_| {
@@ -231,12 +231,13 @@ mod ethercat {
         })
     }
 
-    pub fn open(e: &EthercatBackend) -> Result<EthercatBus, EthercatError> {
+    /// With `ft_on_can` the sensors are not on the line (`[hal.can_ft]` reads them).
+    pub fn open(e: &EthercatBackend, ft_on_can: bool) -> Result<EthercatBus, EthercatError> {
         EthercatBus::open(MasterConfig {
             interface: e.interface.clone(),
             layout: Layout {
                 drive_positions: e.drive_positions(),
-                ft_positions: e.ft_positions(),
+                ft_positions: (!ft_on_can).then(|| e.ft_positions()),
                 drive_identity: identity(e.drive_identity, SlaveIdentity::SIM_DRIVE),
                 ft_identity: identity(e.ft_identity, SlaveIdentity::SIM_FT),
             },

@@ -3,15 +3,19 @@
 //!
 //! The master (`hal::ethercat::master::EthercatBus`) enumerates the 14 emulated slaves, reads
 //! their SII, maps their PDOs, brings them to OP and cycles process data at 1 kHz while the
-//! simulated world steps behind the emulator. Needs root (network namespaces, raw sockets)
+//! simulated world steps behind the emulator. One test runs the drives alone on the line and
+//! the sensors on a simulated CAN bus (`hal::can::CanFt`), as a cell with CAN sensors does. Needs root (network namespaces, raw sockets)
 //! and `ip` from iproute2; without them each test says why and passes without running.
 
+use hal::can::{CanFt, CanFtConfig, ati};
 use hal::cell::{ArmId, Cell};
 use hal::ethercat::Scaling;
+use hal::ethercat::master::Layout;
 use hal::ethercat::master::{EthercatBus, EthercatError, MasterConfig};
 use hal::{DriveGroup, ForceTorqueSensor, PowerRequest};
 use ipc_types::DriveState;
 use ipc_types::bus::BusInputs;
+use sim_hal::can::MemoryCan;
 use sim_hal::drive::ERR_WATCHDOG;
 use sim_hal::ethercat::esc::{al, al_code};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
@@ -33,7 +37,13 @@ struct SlaveSide {
 
 impl SlaveSide {
     fn start(ns: &Arc<VethNetns>) -> Self {
-        let segment: SharedSegment = Arc::new(Mutex::new(Segment::cell(Scaling::default())));
+        Self::start_with(ns, Segment::cell(Scaling::default()), None)
+    }
+
+    /// `segment` answering frames; with `can`, the world's F/T readings also go to the
+    /// simulated CAN sensors every step.
+    fn start_with(ns: &Arc<VethNetns>, segment: Segment, can: Option<MemoryCan>) -> Self {
+        let segment: SharedSegment = Arc::new(Mutex::new(segment));
         let world = Arc::new(Mutex::new(
             World::with_spring_contact(WorldConfig::default()).expect("default world"),
         ));
@@ -61,6 +71,9 @@ impl SlaveSide {
                         let mut w = world.lock().expect("world");
                         w.step(outputs.as_ref());
                         w.sample(&mut inputs);
+                    }
+                    if let Some(can) = &can {
+                        can.set_readings(&inputs.ft);
                     }
                     {
                         let mut s = lock(&segment);
@@ -273,4 +286,70 @@ fn a_wrong_layout_is_refused_before_any_output_is_written() {
         msg.contains("slave 13 (force/torque sensor)") && msg.contains("expected vendor"),
         "{msg}"
     );
+}
+
+#[test]
+fn drives_on_ethercat_and_the_sensors_on_can() {
+    let Some(ns) = netns_or_skip("can") else {
+        return;
+    };
+    let can = MemoryCan::cell([0x100, 0x110]);
+    let slaves = SlaveSide::start_with(
+        &ns,
+        Segment::drives_only(Scaling::default()),
+        Some(can.clone()),
+    );
+    let can_master = can.clone();
+    let (wkc, counters, wrench) = in_netns(&ns, move || {
+        let mut cfg = master(MASTER_IF);
+        cfg.layout = Layout::drives_only();
+        let bus = EthercatBus::open(cfg).expect("a line of 12 drives to OP");
+        let wkc = bus.expected_wkc();
+        let ft = CanFtConfig {
+            base_ids: [0x100, 0x110],
+            scaling: [ati::Scaling::SIM; 2],
+            receive_timeout: Duration::from_millis(50),
+        };
+        let mut cell = Cell::new(CanFt::new(bus, can_master, ft).expect("CAN config"));
+        for arm in ArmId::ALL {
+            cell.arm(arm)
+                .request_power(PowerRequest::Enable)
+                .expect("stage");
+        }
+        let t0 = Instant::now();
+        let mut k = 0u64;
+        while t0.elapsed() < Duration::from_millis(300) {
+            k += 1;
+            cell.exchange(k * 1_000_000).expect("exchange");
+            thread::sleep(Duration::from_millis(1));
+        }
+        for arm in ArmId::ALL {
+            assert_eq!(cell.arm(arm).group_state(), DriveState::Enabled, "{arm:?}");
+        }
+        assert_eq!(
+            cell.bus().stats().failed,
+            0,
+            "{:?}",
+            cell.bus().last_error()
+        );
+        let counters = ArmId::ALL.map(|a| cell.arm(a).reading().expect("ft").sample_counter);
+        (wkc, counters, cell.inputs().ft[0].wrench)
+    });
+    assert_eq!(
+        wkc,
+        12 * 3,
+        "12 drives read and write, no sensor on the line"
+    );
+    // One CAN sample per exchange (about 300), each the world's reading to one count.
+    assert!(counters.iter().all(|c| *c > 100), "{counters:?}");
+    // The simulated sensor's bias and noise: a real reading, not the zeros of no answer.
+    assert!(wrench.force_n.iter().any(|v| *v != 0.0), "{wrench:?}");
+    assert_eq!(lock(&slaves.segment).slaves().len(), 12);
+
+    // A master that expects the sensors on the line refuses it, naming the count.
+    let err = in_netns(&ns, || {
+        EthercatBus::open(master(MASTER_IF)).expect_err("14 expected")
+    });
+    let msg = err.to_string();
+    assert!(msg.contains("14") && msg.contains("12"), "{msg}");
 }

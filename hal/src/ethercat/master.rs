@@ -39,8 +39,10 @@ const MAX_SLAVES: u16 = 199;
 pub struct Layout {
     /// Slave positions (1-based, in wire order) of arm A's six drives, then arm B's.
     pub drive_positions: [[u16; NUM_JOINTS]; NUM_ARMS],
-    /// Slave positions of arm A's and arm B's force/torque sensors.
-    pub ft_positions: [u16; NUM_ARMS],
+    /// Slave positions of arm A's and arm B's force/torque sensors; `None`: the sensors are
+    /// not on this line (read over CAN, `hal::can::CanFt`), and the F/T half of the inputs is
+    /// left as it was.
+    pub ft_positions: Option<[u16; NUM_ARMS]>,
     pub drive_identity: SlaveIdentity,
     pub ft_identity: SlaveIdentity,
 }
@@ -57,7 +59,7 @@ impl Default for Layout {
         let n = (NUM_ARMS * NUM_JOINTS) as u16;
         Self {
             drive_positions,
-            ft_positions: [n + 1, n + 2],
+            ft_positions: Some([n + 1, n + 2]),
             drive_identity: SlaveIdentity::SIM_DRIVE,
             ft_identity: SlaveIdentity::SIM_FT,
         }
@@ -67,7 +69,20 @@ impl Default for Layout {
 impl Layout {
     /// The number of slaves the layout names.
     pub const fn slave_count(&self) -> usize {
-        NUM_ARMS * NUM_JOINTS + NUM_ARMS
+        NUM_ARMS * NUM_JOINTS
+            + if self.ft_positions.is_some() {
+                NUM_ARMS
+            } else {
+                0
+            }
+    }
+
+    /// The simulator's line without its sensors: the drives alone at 1..=12.
+    pub fn drives_only() -> Self {
+        Self {
+            ft_positions: None,
+            ..Self::default()
+        }
     }
 }
 
@@ -186,7 +201,8 @@ pub struct EthercatBus {
     cfg: MasterConfig,
     drives: [[Slot; NUM_JOINTS]; NUM_ARMS],
     /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs).
-    fts: [usize; NUM_ARMS],
+    /// Input offsets of the sensors; `None` where they are not on this line.
+    fts: Option<[usize; NUM_ARMS]>,
     expected_wkc: i32,
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
     outputs_len: usize,
@@ -261,7 +277,7 @@ impl EthercatBus {
         let base = ctx.io_map.as_ptr() as usize;
         let offset = |p: &[u8]| p.as_ptr() as usize - base;
         let mut drives = [[Slot::default(); NUM_JOINTS]; NUM_ARMS];
-        let mut fts = [0usize; NUM_ARMS];
+        let mut fts = cfg.layout.ft_positions.map(|_| [0usize; NUM_ARMS]);
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let s = &ctx.slaves()[position];
             let (want_out, want_in) = if *role == "drive" {
@@ -290,8 +306,10 @@ impl EthercatBus {
                 };
             }
         }
-        for (at, &p) in fts.iter_mut().zip(&cfg.layout.ft_positions) {
-            *at = offset(ctx.slaves()[usize::from(p)].inputs());
+        if let (Some(fts), Some(positions)) = (&mut fts, &cfg.layout.ft_positions) {
+            for (at, &p) in fts.iter_mut().zip(positions) {
+                *at = offset(ctx.slaves()[usize::from(p)].inputs());
+            }
         }
         let group = &ctx.groups()[0];
         let expected_wkc = 2 * i32::from(group.outputs_wkc()) + i32::from(group.inputs_wkc());
@@ -308,6 +326,11 @@ impl EthercatBus {
         bus.require_state(STATE_SAFE_OP)?;
         bus.go_operational()?;
         Ok(bus)
+    }
+
+    /// The line this master runs.
+    pub fn layout(&self) -> &Layout {
+        &self.cfg.layout
     }
 
     /// The working counter a complete exchange returns (2 per slave with outputs, 1 per slave
@@ -423,10 +446,12 @@ impl CellBus for EthercatBus {
                 buf.copy_from_slice(&self.ctx.io_map[at..at + DRIVE_INPUT_BYTES]);
                 fresh.drives[a][j] = s.decode_drive_input(&buf);
             }
-            let at = self.fts[a];
-            let mut buf = [0u8; FT_INPUT_BYTES];
-            buf.copy_from_slice(&self.ctx.io_map[at..at + FT_INPUT_BYTES]);
-            fresh.ft[a] = s.decode_ft_input(&buf);
+            if let Some(fts) = &self.fts {
+                let at = fts[a];
+                let mut buf = [0u8; FT_INPUT_BYTES];
+                buf.copy_from_slice(&self.ctx.io_map[at..at + FT_INPUT_BYTES]);
+                fresh.ft[a] = s.decode_ft_input(&buf);
+            }
         }
         self.last_seq = outputs.seq;
         *inputs = fresh;
@@ -442,7 +467,7 @@ fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
             v[usize::from(p)] = ("drive", layout.drive_identity);
         }
     }
-    for &p in &layout.ft_positions {
+    for &p in layout.ft_positions.iter().flatten() {
         v[usize::from(p)] = ("force/torque sensor", layout.ft_identity);
     }
     v
@@ -461,7 +486,7 @@ fn validate_layout(layout: &Layout) -> Result<(), EthercatError> {
         .drive_positions
         .iter()
         .flatten()
-        .chain(layout.ft_positions.iter());
+        .chain(layout.ft_positions.iter().flatten());
     for &p in all {
         let i = usize::from(p);
         if i == 0 || i > n {
@@ -484,16 +509,29 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_line_of_drives_alone_has_twelve_slaves() {
+        let l = Layout::drives_only();
+        assert_eq!(l.slave_count(), 12);
+        assert!(validate_layout(&l).is_ok());
+        let mut l = Layout::drives_only();
+        l.drive_positions[1][5] = 13;
+        let e = validate_layout(&l).expect_err("outside");
+        assert!(e.to_string().contains("outside 1..=12"), "{e}");
+    }
+
+    #[test]
     fn the_default_layout_is_valid_and_a_duplicate_is_refused() {
         assert!(validate_layout(&Layout::default()).is_ok());
-        let mut l = Layout::default();
-        l.ft_positions[1] = 3;
+        let mut l = Layout {
+            ft_positions: Some([13, 3]),
+            ..Layout::default()
+        };
         let e = validate_layout(&l).expect_err("duplicate");
         assert!(
             e.to_string().contains("position 3 is given to two devices"),
             "{e}"
         );
-        l.ft_positions[1] = 15;
+        l.ft_positions = Some([13, 15]);
         let e = validate_layout(&l).expect_err("outside");
         assert!(
             e.to_string().contains("position 15 is outside 1..=14"),

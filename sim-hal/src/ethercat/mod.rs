@@ -131,7 +131,8 @@ pub struct Segment {
     scaling: Scaling,
     /// Positions (0-based) of each drive and sensor.
     drives: [[usize; NUM_JOINTS]; NUM_ARMS],
-    fts: [usize; NUM_ARMS],
+    /// `None`: a line of drives alone (the sensors on CAN, `sim_hal::can`).
+    fts: Option<[usize; NUM_ARMS]>,
     fresh_outputs: bool,
     seq: u64,
     stats: SegmentStats,
@@ -140,20 +141,33 @@ pub struct Segment {
 impl Segment {
     /// The cell's line: arm A's drives, arm B's, then the two sensors (hal's default layout).
     pub fn cell(scaling: Scaling) -> Self {
-        let n = NUM_ARMS * NUM_JOINTS + NUM_ARMS;
+        Self::line(scaling, true)
+    }
+
+    /// The cell's drives alone, arm A's then arm B's (`hal`'s `Layout::drives_only`): the
+    /// sensors are read over CAN.
+    pub fn drives_only(scaling: Scaling) -> Self {
+        Self::line(scaling, false)
+    }
+
+    fn line(scaling: Scaling, with_sensors: bool) -> Self {
+        let n = NUM_ARMS * NUM_JOINTS + if with_sensors { NUM_ARMS } else { 0 };
         let mut slaves = Vec::with_capacity(n);
         let mut drives = [[0usize; NUM_JOINTS]; NUM_ARMS];
         for (a, arm) in drives.iter_mut().enumerate() {
             for (j, p) in arm.iter_mut().enumerate() {
                 *p = a * NUM_JOINTS + j;
-                slaves.push(Esc::new(drive_spec(), false));
+                slaves.push(Esc::new(drive_spec(), !with_sensors && *p + 1 == n));
             }
         }
-        let mut fts = [0usize; NUM_ARMS];
-        for (a, p) in fts.iter_mut().enumerate() {
-            *p = NUM_ARMS * NUM_JOINTS + a;
-            slaves.push(Esc::new(ft_spec(), a + 1 == NUM_ARMS));
-        }
+        let fts = with_sensors.then(|| {
+            let mut fts = [0usize; NUM_ARMS];
+            for (a, p) in fts.iter_mut().enumerate() {
+                *p = NUM_ARMS * NUM_JOINTS + a;
+                slaves.push(Esc::new(ft_spec(), a + 1 == NUM_ARMS));
+            }
+            fts
+        });
         Self {
             slaves,
             scaling,
@@ -321,9 +335,11 @@ impl Segment {
                     .encode_drive_input(&inputs.drives[a][j], &mut b);
                 self.slaves[self.drives[a][j]].set_inputs(&b);
             }
-            let mut b = [0u8; FT_INPUT_BYTES];
-            self.scaling.encode_ft_input(&inputs.ft[a], &mut b);
-            self.slaves[self.fts[a]].set_inputs(&b);
+            if let Some(fts) = &self.fts {
+                let mut b = [0u8; FT_INPUT_BYTES];
+                self.scaling.encode_ft_input(&inputs.ft[a], &mut b);
+                self.slaves[fts[a]].set_inputs(&b);
+            }
         }
     }
 
