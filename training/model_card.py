@@ -21,6 +21,12 @@ def command_flags(c: dict) -> str:
         out.append(f"--input-pool {c['input_pool']}")
     if c.get("pool_grid", 1) != 1:
         out.append(f"--pool-grid {c['pool_grid']}")
+    if c.get("target_ft"):
+        out.append("--target-ft")
+    if c.get("seed", 0) != 0:
+        out.append(f"--seed {c['seed']}")
+    if c.get("init_seed") is not None and c.get("init_seed") != c.get("seed", 0):
+        out.append(f"--init-seed {c['init_seed']}")
     if c.get("init"):
         out.append(f"--init {c['init']}")
     out.append(f"--epochs {c['epochs']}")
@@ -57,6 +63,8 @@ def main(model_dir: str, about: str) -> None:
     )
     flags = command_flags(c)
     ft = "yes" if m["uses_force_torque"] else "no (the paper's ablation)"
+    if m["uses_force_torque"] and c.get("target_ft"):
+        ft = "yes, the current wrench and the one captured with the target image"
     g = c.get("pool_grid", 1)
     pooling = "global average pooling (the paper's)" if g == 1 else f"average pooling into {g} x {g} cells, flattened"
     table = "\n".join(rows)

@@ -26,12 +26,18 @@ fn models() -> Vec<PathBuf> {
 }
 
 fn rows(v: &serde_json::Value, key: &str) -> [[f64; 6]; 2] {
+    rows_from(v, key, 0)
+}
+
+/// Six columns of `key` from column `first` on, per arm (a target-wrench model's fixture has
+/// the current wrench in columns 0..6 and the target capture's in 6..12).
+fn rows_from(v: &serde_json::Value, key: &str, first: usize) -> [[f64; 6]; 2] {
     let mut out = [[0.0; 6]; 2];
     for a in 0..2 {
         for k in 0..6 {
-            out[a][k] = v[key][a][k]
-                .as_f64()
-                .unwrap_or_else(|| panic!("fixture field {key}[{a}][{k}] is not a number"));
+            out[a][k] = v[key][a][first + k].as_f64().unwrap_or_else(|| {
+                panic!("fixture field {key}[{a}][{}] is not a number", first + k)
+            });
         }
     }
     out
@@ -64,8 +70,13 @@ fn check(dir: &Path) {
     let cur = read_png_gray(&dir.join("fixture/current.png")).expect("current.png");
     let poses = rows(&fx, "poses");
     let forces = rows(&fx, "forces");
-    net.set_target(&Frame::new(tgt.width, tgt.height, &tgt.pixels))
-        .expect("target");
+    let target = Frame::new(tgt.width, tgt.height, &tgt.pixels);
+    if net.needs_target_forces() {
+        net.set_target_with_forces(&target, &rows_from(&fx, "forces", 6))
+            .expect("target with its wrench");
+    } else {
+        net.set_target(&target).expect("target");
+    }
     let frame = Frame::new(cur.width, cur.height, &cur.pixels);
     let split = net.infer(&frame, &poses, &forces).expect("split");
     assert!(split.is_valid());
