@@ -205,3 +205,29 @@ fn a_sensor_error_bit_reaches_the_process_image() {
     assert_ne!(inputs.ft[1].status & ati::FT_INPUT_ERROR, 0);
     assert_eq!(inputs.ft[0].status & ati::FT_INPUT_ERROR, 0);
 }
+
+#[test]
+fn the_sensors_bias_command_zeroes_what_they_read_now() {
+    let (mut bus, can) = chain();
+    let mut inputs = BusInputs::new(0, 0);
+    for seq in 1..=5 {
+        exchange(&mut bus, seq, &mut inputs);
+    }
+    let before = inputs.ft[0].wrench;
+    assert!(before.force_n.iter().any(|v| v.abs() > 0.05), "{before:?}");
+    bus.bias_sensors().expect("bias request");
+    for seq in 6..=50 {
+        exchange(&mut bus, seq, &mut inputs);
+    }
+    // What is left is the world's sensor noise (0.05 N sigma) around the bias taken.
+    let after = inputs.ft[0].wrench;
+    for k in 0..3 {
+        assert!(
+            (after.force_n[k]).abs() < 0.25,
+            "component {k}: {} before, {} after the bias",
+            before.force_n[k],
+            after.force_n[k]
+        );
+    }
+    assert_eq!(can.sent(), 2 * 50 + 2, "the two bias requests went out");
+}
