@@ -39,11 +39,13 @@ fn wrench(a: usize) -> Wrench {
 #[test]
 fn the_sensors_answer_over_a_real_can_socket() {
     let iface = std::env::var("VSERVO_CAN_IFACE").unwrap_or_else(|_| "vcan0".to_owned());
-    let replies: Vec<u16> = BASE
-        .iter()
-        .flat_map(|b| [b + ati::REPLY_A_OFFSET, b + ati::REPLY_B_OFFSET])
-        .collect();
-    let master = match SocketCan::open(&iface, &replies) {
+    let cfg = CanFtConfig {
+        base_ids: BASE,
+        scaling: [ati::Scaling::SIM; NUM_ARMS],
+        // A thread on a shared machine answers: generous, this is no timing test.
+        receive_timeout: Duration::from_millis(200),
+    };
+    let master = match SocketCan::open(&iface, &cfg.reply_ids()) {
         Ok(s) => s,
         Err(e) => {
             let msg = format!(
@@ -78,12 +80,6 @@ fn the_sensors_answer_over_a_real_can_socket() {
             }
         }
     });
-    let cfg = CanFtConfig {
-        base_ids: BASE,
-        scaling: [ati::Scaling::SIM; NUM_ARMS],
-        // A thread on a shared machine answers: generous, this is no timing test.
-        receive_timeout: Duration::from_millis(200),
-    };
     let mut bus = CanFt::new(NoDrives, master, cfg).expect("config");
     let mut inputs = BusInputs::new(0, 0);
     for seq in 1..=100u64 {

@@ -270,18 +270,8 @@ mod can {
             return Ok(None);
         };
         let cfg = e.can_ft_config();
-        let replies: Vec<u16> = cfg
-            .base_ids
-            .iter()
-            .flat_map(|b| {
-                [
-                    b + hal::can::ati::REPLY_A_OFFSET,
-                    b + hal::can::ati::REPLY_B_OFFSET,
-                ]
-            })
-            .collect();
-        let socket =
-            hal::can::socket::SocketCan::open(&e.interface, &replies).with_context(|| {
+        let socket = hal::can::socket::SocketCan::open(&e.interface, &cfg.reply_ids())
+            .with_context(|| {
                 format!(
                     "rt-controller: {}: [hal.can_ft] opening the F/T sensors' CAN interface",
                     args.config.display()

@@ -244,6 +244,17 @@ pub struct CanFtConfig {
 }
 
 impl CanFtConfig {
+    /// The identifiers the master waits for: each sensor's two replies (a socket's receive
+    /// filter).
+    pub fn reply_ids(&self) -> [u16; 2 * NUM_ARMS] {
+        let mut ids = [0u16; 2 * NUM_ARMS];
+        for (a, b) in self.base_ids.iter().enumerate() {
+            ids[2 * a] = b.saturating_add(ati::REPLY_A_OFFSET);
+            ids[2 * a + 1] = b.saturating_add(ati::REPLY_B_OFFSET);
+        }
+        ids
+    }
+
     /// Checks the identifiers: each base id and its two reply ids fit 11 bits, and no id of
     /// one sensor is an id of the other.
     ///
@@ -596,6 +607,7 @@ mod tests {
         assert!(e.contains("arm 1") && e.contains("0x7fc"), "{e}");
         c.base_ids = [0x100, 0x110];
         assert!(c.check().is_ok());
+        assert_eq!(c.reply_ids(), [0x105, 0x106, 0x115, 0x116]);
         c.scaling[0].counts_per_force = 0.0;
         assert!(c.check().expect_err("zero").contains("arm 0"));
     }
