@@ -382,14 +382,6 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
         &self.bus
     }
 
-    pub fn inner_mut(&mut self) -> &mut B {
-        &mut self.bus
-    }
-
-    pub fn transport_mut(&mut self) -> &mut T {
-        &mut self.can
-    }
-
     /// Asks both sensors to take their current reading as the bias (ATI's request 0x04).
     /// The controller tares in software (`HalCell::tare_all`); this is for commissioning.
     ///

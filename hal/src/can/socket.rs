@@ -52,7 +52,6 @@ impl Error for SocketCanError {
 #[derive(Debug)]
 pub struct SocketCan {
     socket: CanSocket,
-    iface: String,
 }
 
 impl SocketCan {
@@ -91,19 +90,11 @@ impl SocketCan {
         socket
             .set_nonblocking(false)
             .map_err(|e| open_err("making the socket blocking", e))?;
-        Ok(Self {
-            socket,
-            iface: iface.to_owned(),
-        })
+        Ok(Self { socket })
     }
 
     fn io(&self, op: &'static str, cause: io::Error) -> SocketCanError {
         SocketCanError::Io { op, cause }
-    }
-
-    /// The interface this socket is bound to.
-    pub fn interface(&self) -> &str {
-        &self.iface
     }
 }
 

@@ -200,8 +200,8 @@ pub struct EthercatBus {
     ctx: Box<Ctx>,
     cfg: MasterConfig,
     drives: [[Slot; NUM_JOINTS]; NUM_ARMS],
-    /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs).
-    /// Input offsets of the sensors; `None` where they are not on this line.
+    /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs); `None` where
+    /// the sensors are not on this line.
     fts: Option<[usize; NUM_ARMS]>,
     expected_wkc: i32,
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.

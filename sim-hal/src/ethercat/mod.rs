@@ -129,9 +129,10 @@ pub struct SegmentStats {
 pub struct Segment {
     slaves: Vec<Esc>,
     scaling: Scaling,
-    /// Positions (0-based) of each drive and sensor.
+    /// Positions (0-based) of each drive.
     drives: [[usize; NUM_JOINTS]; NUM_ARMS],
-    /// `None`: a line of drives alone (the sensors on CAN, `sim_hal::can`).
+    /// Positions (0-based) of each sensor; `None`: a line of drives alone (the sensors on
+    /// CAN, `sim_hal::can`).
     fts: Option<[usize; NUM_ARMS]>,
     fresh_outputs: bool,
     seq: u64,
