@@ -7,7 +7,8 @@
 //! 3. perturb: a PBVS move of each arm inside its task space (`--scenario`, the same seeded
 //!    moves as `vservo bench servo`), which drags the pressed cloth into wrinkles or tension;
 //! 4. servo with the CNN law until both arms are within tolerance of the target pose and the
-//!    cloth is flat, held for `--hold` seconds, or until `--timeout`.
+//!    cloth is flat, held for `--hold` seconds, or until `--timeout` (with `--full-window`,
+//!    always until `--timeout`, the benchmark's way).
 //!
 //! It prints progress once a second and writes a report folder: `trajectories.svg` (x, y, rz
 //! error of each arm over time, the paper's Fig. 7), `ssd.svg` (SSD between target and current
@@ -56,6 +57,11 @@ pub struct Args {
     /// Converged means within tolerance for this long, seconds.
     #[arg(long, default_value_t = bench_servo::HOLD_S)]
     pub hold: f64,
+    /// Servo for the whole `--timeout` even once converged, as `vservo bench servo` does, so
+    /// that the final errors are those at the end of the window and compare with the
+    /// benchmark's episode of the same seed (`bench servo --seed 0`: episode i has seed i).
+    #[arg(long)]
+    pub full_window: bool,
     /// Model folder (default: the shipped model).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -126,8 +132,9 @@ fn servo_error(current: &Pose, target: &Pose) -> [f64; 3] {
     [d[0] * 1e3, d[1] * 1e3, d[5].to_degrees()]
 }
 
+/// The benchmark's tolerance: the planar distance within `TOL_MM`, |rz| within `TOL_DEG`.
 fn within(e: &[f64; 3]) -> bool {
-    e[0].abs() <= TOL_MM && e[1].abs() <= TOL_MM && e[2].abs() <= TOL_DEG
+    e[0].hypot(e[1]) <= TOL_MM && e[2].abs() <= TOL_DEG
 }
 
 /// Every subscription of the demo, with the newest value of each.
@@ -247,6 +254,8 @@ struct Summary {
     converged: bool,
     time_to_converge_s: Option<f64>,
     servo_time_s: f64,
+    /// Whether servoing went on to the timeout after converging (`--full-window`).
+    full_window: bool,
     error_units: &'static str,
     arms: [ArmSummary; 2],
     max_height_mm_initial: f64,
@@ -493,11 +502,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (true, s) => s,
                 (false, _) => None,
             };
-            if let Some(s) = within_since
+            if converged_at.is_none()
+                && let Some(s) = within_since
                 && ts - s >= args.hold
             {
                 converged_at = Some(s);
-                break;
+                if !args.full_window {
+                    break;
+                }
             }
         }
         if Instant::now() >= next_print {
@@ -579,6 +591,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         converged: converged_at.is_some(),
         time_to_converge_s: converged_at,
         servo_time_s,
+        full_window: args.full_window,
         error_units: "[x mm, y mm, rz deg], target minus current, each arm's base frame",
         arms: core::array::from_fn(|a| ArmSummary {
             initial_error: initial_errors[a],
@@ -603,6 +616,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     drop((world, controller, perception));
     watch.recorder.finish()?;
     match converged_at {
+        Some(t) if args.full_window => println!(
+            "vservo demo: converged after {t:.2} s, servoed to {servo_time_s:.1} s (final errors A {:?}, B {:?}); report in {}",
+            final_errors[0].map(|v| (v * 100.0).round() / 100.0),
+            final_errors[1].map(|v| (v * 100.0).round() / 100.0),
+            args.out.display()
+        ),
         Some(t) => println!(
             "vservo demo: converged after {t:.2} s; report in {}",
             args.out.display()
@@ -657,4 +676,18 @@ fn print_progress(watch: &Watch, target: &SimTruth, t: f64, ssd: f64) {
         e[1][2],
         truth.max_height_m * 1e3
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demo_holds_the_benchmarks_tolerance_a_disc_not_a_box() {
+        assert!(within(&[0.3, 0.3, 0.4]));
+        assert!(within(&[0.0, -0.5, -0.5]));
+        // 0.4 mm in x and in y is 0.57 mm from the target: outside, as in `bench servo`.
+        assert!(!within(&[0.4, 0.4, 0.0]));
+        assert!(!within(&[0.0, 0.0, 0.51]));
+    }
 }
