@@ -6,7 +6,7 @@
 //! machines, DESIGN.md section 8).
 
 use std::io;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use socketcan::{
     CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket, SocketOptions, StandardId,
@@ -110,8 +110,18 @@ impl CanTransport for SocketCan {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, Self::Error> {
+        // One deadline for the whole call: frames skipped below (and EINTR) do not restart it,
+        // so a busy bus cannot hold the caller past its receive window. The socket is polled
+        // at least once, so a zero timeout takes what is already queued.
+        let deadline = Instant::now() + timeout;
+        let mut first = true;
         loop {
-            let f = match self.socket.read_frame_timeout(timeout) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if !first && left.is_zero() {
+                return Ok(None);
+            }
+            first = false;
+            let f = match self.socket.read_frame_timeout(left) {
                 Ok(f) => f,
                 Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
