@@ -600,6 +600,14 @@ pub struct EthercatBackend {
     /// How long one exchange waits for its frame, us; less than a control period.
     #[serde(default = "default_receive_timeout_us")]
     pub receive_timeout_us: f64,
+    /// How often the master reads the slaves' AL states in the loop and brings a slave that
+    /// dropped to SAFE-OP back to OP, ms (`hal::ethercat::master`'s supervision); 0: never.
+    #[serde(default = "default_state_check_ms")]
+    pub state_check_ms: f64,
+}
+
+fn default_state_check_ms() -> f64 {
+    100.0
 }
 
 fn default_counts_per_rev() -> f64 {
@@ -1157,6 +1165,13 @@ impl Config {
             period_us,
             " us (one control period)",
         )?;
+        c.range(
+            "hal.ethercat.state_check_ms",
+            e.state_check_ms,
+            0.0,
+            10_000.0,
+            " ms (0: no supervision)",
+        )?;
         Ok(())
     }
 
@@ -1628,6 +1643,7 @@ mod tests {
         assert_eq!(e.drive_positions()[1][5], 12);
         assert_eq!(e.ft_positions(), [13, 14]);
         assert_eq!(e.receive_timeout_us, 500.0);
+        assert_eq!(e.state_check_ms, 100.0);
     }
 
     #[test]
@@ -1646,6 +1662,13 @@ mod tests {
         ));
         assert!(e.contains("hal.ethercat.receive_timeout_us"), "{e}");
         assert!(e.contains("one control period"), "{e}");
+        let e = err_of(&ethercat_text(
+            "interface = \"ecm0\"\nstate_check_ms = -1.0\n",
+        ));
+        assert!(
+            e.contains("hal.ethercat.state_check_ms") && e.contains("0: no supervision"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -248,6 +248,7 @@ mod ethercat {
             },
             receive_timeout: Duration::from_secs_f64(e.receive_timeout_us * 1e-6),
             state_timeout: Duration::from_secs(5),
+            state_check_interval: Duration::from_secs_f64(e.state_check_ms * 1e-3),
         })
     }
 }

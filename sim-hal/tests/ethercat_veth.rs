@@ -8,7 +8,7 @@
 //! and `ip` from iproute2; without them each test says why and passes without running.
 
 use hal::can::{CanFt, CanFtConfig, ati};
-use hal::cell::{ArmId, Cell};
+use hal::cell::{ArmId, Cell, CellError};
 use hal::ethercat::Scaling;
 use hal::ethercat::master::Layout;
 use hal::ethercat::master::{EthercatBus, EthercatError, MasterConfig};
@@ -234,7 +234,10 @@ fn when_the_master_stops_cycling_the_sm_watchdog_drops_the_slaves_and_the_drives
     };
     let slaves = SlaveSide::start(&ns);
     let (state_err, codes) = in_netns(&ns, || {
-        let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
+        // Without the master's supervision, which would bring the slaves back (next test).
+        let mut cfg = master(MASTER_IF);
+        cfg.state_check_interval = Duration::ZERO;
+        let bus = EthercatBus::open(cfg).expect("OP");
         let mut cell = Cell::new(bus);
         cell.arm(ArmId::A)
             .request_power(PowerRequest::Enable)
@@ -267,6 +270,88 @@ fn when_the_master_stops_cycling_the_sm_watchdog_drops_the_slaves_and_the_drives
         codes.iter().all(|&c| c == ERR_WATCHDOG),
         "drive error codes {codes:x?}"
     );
+    assert!(lock(&slaves.segment).stats().watchdog_expiries >= 12);
+}
+
+#[test]
+fn a_slave_dropped_by_its_watchdog_is_brought_back_to_op_and_a_reset_re_enables_the_drives() {
+    let Some(ns) = netns_or_skip("rc") else {
+        return;
+    };
+    let slaves = SlaveSide::start(&ns);
+    let (found, recovered_after, stats, group_after_recovery, group_after_reset) =
+        in_netns(&ns, || {
+            let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
+            let mut cell = Cell::new(bus);
+            cell.arm(ArmId::A)
+                .request_power(PowerRequest::Enable)
+                .expect("stage");
+            cycle(&mut cell, Duration::from_millis(300), |_| {});
+            assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+            assert_eq!(cell.bus_mut().supervision().drops, 0, "a healthy line");
+            assert!(cell.bus_mut().supervision().state_checks >= 2);
+            // The loop stalls for 300 ms: every slave's SM watchdog (100 ms) drops it.
+            thread::sleep(Duration::from_millis(300));
+            // The next exchange's state check finds it and acknowledges the error; the
+            // following ones request OP and check again until every slave is back.
+            let found = cell.exchange(1).expect_err("a slave out of OP is an error");
+            let mut recovered_after = None;
+            for k in 0..200 {
+                thread::sleep(Duration::from_millis(1));
+                if cell.exchange(2 + k).is_ok() {
+                    recovered_after = Some(k + 1);
+                    break;
+                }
+            }
+            let stats = cell.bus_mut().supervision();
+            cell.bus_mut()
+                .check_states()
+                .expect("every slave in OP again");
+            // Back in OP the drives still hold their latched watchdog fault: nothing moves
+            // until the fault is reset, then they enable again.
+            let group_after_recovery = cell.arm(ArmId::A).group_state();
+            cell.arm(ArmId::A)
+                .request_power(PowerRequest::FaultReset)
+                .expect("stage");
+            cycle(&mut cell, Duration::from_millis(100), |_| {});
+            cell.arm(ArmId::A)
+                .request_power(PowerRequest::Enable)
+                .expect("stage");
+            cycle(&mut cell, Duration::from_millis(300), |_| {});
+            let group_after_reset = cell.arm(ArmId::A).group_state();
+            (
+                found,
+                recovered_after,
+                stats,
+                group_after_recovery,
+                group_after_reset,
+            )
+        });
+    match found {
+        CellError::Bus(EthercatError::State {
+            position,
+            state,
+            al_status_code,
+            ..
+        }) => {
+            assert_eq!(position, 1, "the first drive");
+            assert_eq!(state, u16::from(al::SAFE_OP | al::ERROR));
+            assert_eq!(al_status_code, al_code::SM_WATCHDOG);
+        }
+        other => panic!("expected a state error, got {other}"),
+    }
+    let n = recovered_after.expect("the line back in OP within 200 exchanges");
+    assert!(
+        n >= 1,
+        "the acknowledgement and the OP request take an exchange each"
+    );
+    assert_eq!(stats.drops, 1);
+    assert_eq!(stats.recoveries, 1);
+    // Each of the 12 drives: its error acknowledged, then OP requested (the sensors have no
+    // outputs, so no watchdog: they stayed in OP).
+    assert!(stats.recovery_requests >= 24, "{stats:?}");
+    assert_eq!(group_after_recovery, DriveState::Fault);
+    assert_eq!(group_after_reset, DriveState::Enabled);
     assert!(lock(&slaves.segment).stats().watchdog_expiries >= 12);
 }
 

@@ -13,6 +13,20 @@
 //! process-data frame (one LRW), waits for it up to [`MasterConfig::receive_timeout`], checks
 //! the working counter and reads the TxPDOs back into [`BusInputs`].
 //!
+//! # Supervision
+//! A slave can leave OP while the loop runs: its SM watchdog drops it to SAFE-OP with an error
+//! when outputs stop for longer than the watchdog (a stalled loop), and in SAFE-OP it ignores
+//! the outputs, while the working counter need not change (an ESC may go on accepting the
+//! writes). So every [`MasterConfig::state_check_interval`] an exchange also reads the AL states
+//! (one broadcast round trip when all agree). A slave found in SAFE-OP is brought back the
+//! way SOEM's own supervision does: its error acknowledged (SAFE-OP + ACK), then OP requested,
+//! one step per exchange without waiting; meanwhile every exchange checks the states and
+//! fails with [`EthercatError::State`] naming the slave and its AL status code, so the
+//! controller faults on it and records why. Back in OP nothing moves by itself: the drives
+//! latched their own fault (CiA 402) and need the operator's reset. A slave below SAFE-OP
+//! (power-cycled, its configuration lost) is not reconfigured in the loop: it stays an
+//! error until the master is opened again.
+//!
 //! # Timing
 //! `exchange` costs one frame round trip: on a veth pair tens of microseconds; SOEM's receive
 //! spins until the frame is back or the timeout passes. It does not allocate.
@@ -31,6 +45,9 @@ use std::time::{Duration, Instant};
 /// SOEM's state codes (`ec_state`).
 const STATE_SAFE_OP: u16 = 0x04;
 const STATE_OP: u16 = 0x08;
+/// The error flag of an AL status; written in AL control, the acknowledgement of an error.
+const STATE_ERROR: u16 = 0x10;
+const STATE_ACK: u16 = STATE_ERROR;
 /// Slaves SOEM's context can hold (`EC_MAX_SLAVE` of ethercat-soem-ctx, entry 0 is the master's).
 const MAX_SLAVES: u16 = 199;
 
@@ -86,7 +103,7 @@ impl Layout {
     }
 }
 
-/// Settings of [`EthercatBus::open`].
+/// Settings of [`EthercatBus::open`]. [`MasterConfig::sim`] gives the simulator's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MasterConfig {
     /// Network interface of the segment (`eth1`, a veth end).
@@ -97,6 +114,9 @@ pub struct MasterConfig {
     pub receive_timeout: Duration,
     /// How long each state change may take during [`EthercatBus::open`].
     pub state_timeout: Duration,
+    /// How often an exchange also reads the slaves' AL states (see the module docs);
+    /// `Duration::ZERO`: never (the states are then only read by [`EthercatBus::check_states`]).
+    pub state_check_interval: Duration,
 }
 
 impl MasterConfig {
@@ -108,6 +128,7 @@ impl MasterConfig {
             scaling: Scaling::default(),
             receive_timeout: Duration::from_micros(500),
             state_timeout: Duration::from_secs(2),
+            state_check_interval: Duration::from_millis(100),
         }
     }
 }
@@ -207,6 +228,24 @@ pub struct EthercatBus {
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
     outputs_len: usize,
     last_seq: u64,
+    /// When the next exchange reads the AL states.
+    next_state_check: Instant,
+    /// A slave was found out of OP and is being brought back: check on every exchange.
+    recovering: bool,
+    stats: SupervisionStats,
+}
+
+/// What the master's supervision found and did (see the module docs).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SupervisionStats {
+    /// AL state reads by exchanges.
+    pub state_checks: u64,
+    /// Times a slave was found out of OP while the line had been operational.
+    pub drops: u64,
+    /// Error acknowledgements and OP requests written to slaves.
+    pub recovery_requests: u64,
+    /// Times every slave was back in OP after a drop.
+    pub recoveries: u64,
 }
 
 impl core::fmt::Debug for EthercatBus {
@@ -322,9 +361,13 @@ impl EthercatBus {
             expected_wkc,
             outputs_len,
             last_seq: 0,
+            next_state_check: Instant::now(),
+            recovering: false,
+            stats: SupervisionStats::default(),
         };
         bus.require_state(STATE_SAFE_OP)?;
         bus.go_operational()?;
+        bus.next_state_check = Instant::now() + bus.cfg.state_check_interval;
         Ok(bus)
     }
 
@@ -352,6 +395,41 @@ impl EthercatBus {
             Some(e) => Err(e),
             None => Ok(()),
         }
+    }
+
+    /// What the supervision found and did so far.
+    pub fn supervision(&self) -> SupervisionStats {
+        self.stats
+    }
+
+    /// One supervision step (see the module docs): reads the AL states; for each slave in
+    /// SAFE-OP, acknowledges its error or, without one, requests OP. Never waits for a state.
+    fn supervise(&mut self) -> Result<(), EthercatError> {
+        self.stats.state_checks += 1;
+        self.ctx.read_state();
+        let Some(first) = self.first_not_in(STATE_OP) else {
+            if self.recovering {
+                self.recovering = false;
+                self.stats.recoveries += 1;
+            }
+            return Ok(());
+        };
+        if !self.recovering {
+            self.recovering = true;
+            self.stats.drops += 1;
+        }
+        for position in 1..=self.ctx.slave_count() as u16 {
+            let state = self.ctx.slaves()[usize::from(position)].state();
+            let request = match state {
+                s if s == STATE_SAFE_OP | STATE_ERROR => STATE_SAFE_OP | STATE_ACK,
+                STATE_SAFE_OP => STATE_OP,
+                _ => continue,
+            };
+            self.ctx.slaves_mut()[usize::from(position)].set_state(request);
+            self.ctx.write_state(position);
+            self.stats.recovery_requests += 1;
+        }
+        Err(first)
     }
 
     fn require_state(&mut self, state: u16) -> Result<(), EthercatError> {
@@ -455,6 +533,11 @@ impl CellBus for EthercatBus {
         }
         self.last_seq = outputs.seq;
         *inputs = fresh;
+        let interval = self.cfg.state_check_interval;
+        if self.recovering || (!interval.is_zero() && Instant::now() >= self.next_state_check) {
+            self.next_state_check = Instant::now() + interval;
+            self.supervise()?;
+        }
         Ok(())
     }
 }
