@@ -384,8 +384,9 @@ impl EthercatBus {
 
     /// Reads every slave's AL state and returns the first that is not in OP, with its AL
     /// status code (a slave's SM watchdog drops it to SAFE-OP with 0x001B when cycles stop).
-    /// One broadcast round trip when all agree, more when they differ: call it from the
-    /// controller's supervision, not every cycle.
+    /// One broadcast round trip when all agree, more when they differ. The exchanges' own
+    /// supervision (module docs) reads the states at [`MasterConfig::state_check_interval`];
+    /// this reads them now and changes nothing.
     ///
     /// # Errors
     /// [`EthercatError::State`] for the first slave not in OP.
