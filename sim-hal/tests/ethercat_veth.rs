@@ -149,6 +149,17 @@ fn cycle(cell: &mut Cell<EthercatBus>, d: Duration, mut each: impl FnMut(&mut Ce
     }
 }
 
+/// Opens the line and enables arm A's drives, cycling 300 ms.
+fn arm_a_enabled(cfg: MasterConfig) -> Cell<EthercatBus> {
+    let mut cell = Cell::new(EthercatBus::open(cfg).expect("OP"));
+    cell.arm(ArmId::A)
+        .request_power(PowerRequest::Enable)
+        .expect("stage");
+    cycle(&mut cell, Duration::from_millis(300), |_| {});
+    assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+    cell
+}
+
 #[test]
 fn soem_brings_the_emulated_cell_to_op_and_drives_a_joint() {
     let Some(ns) = netns_or_skip("op") else {
@@ -237,13 +248,7 @@ fn when_the_master_stops_cycling_the_sm_watchdog_drops_the_slaves_and_the_drives
         // Without the master's supervision, which would bring the slaves back (next test).
         let mut cfg = master(MASTER_IF);
         cfg.state_check_interval = Duration::ZERO;
-        let bus = EthercatBus::open(cfg).expect("OP");
-        let mut cell = Cell::new(bus);
-        cell.arm(ArmId::A)
-            .request_power(PowerRequest::Enable)
-            .expect("stage");
-        cycle(&mut cell, Duration::from_millis(300), |_| {});
-        assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+        let mut cell = arm_a_enabled(cfg);
         // The controller stops: no frames for 300 ms (the SM watchdog is 100 ms).
         thread::sleep(Duration::from_millis(300));
         let err = cell
@@ -281,13 +286,7 @@ fn a_slave_dropped_by_its_watchdog_is_brought_back_to_op_and_a_reset_re_enables_
     let slaves = SlaveSide::start(&ns);
     let (found, recovered_after, stats, group_after_recovery, group_after_reset) =
         in_netns(&ns, || {
-            let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
-            let mut cell = Cell::new(bus);
-            cell.arm(ArmId::A)
-                .request_power(PowerRequest::Enable)
-                .expect("stage");
-            cycle(&mut cell, Duration::from_millis(300), |_| {});
-            assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+            let mut cell = arm_a_enabled(master(MASTER_IF));
             assert_eq!(cell.bus_mut().supervision().drops, 0, "a healthy line");
             assert!(cell.bus_mut().supervision().state_checks >= 2);
             // The loop stalls for 300 ms: every slave's SM watchdog (100 ms) drops it.
