@@ -50,3 +50,37 @@ fn the_shipped_camera_and_mountings_project_each_flange_where_the_simulated_came
     }
     assert!(worst.is_finite());
 }
+
+#[test]
+fn perception_finds_each_pad_in_a_rendered_frame_where_the_config_projects_its_flange() {
+    use perception::features::{FeatureParams, PadDetector};
+    use perception::preprocess::Frame;
+    use sim_hal::world::{World, WorldConfig};
+
+    let config = Config::parse(include_str!("../config/sim.toml"), "config/sim.toml")
+        .expect("the shipped config parses");
+    let params = config.params();
+    let controller = Controller::new(params);
+    let mut world = World::new(WorldConfig::default()).expect("world");
+    // Let the pressed cloth settle under the pads.
+    for _ in 0..200 {
+        world.step(None);
+    }
+    let mut camera = Camera::new(CameraParams::default()).expect("camera");
+    let mut frame = vec![0u8; camera.pixel_count()];
+    camera.render(world.contact(), world.pads(), 0, &mut frame);
+    let found = PadDetector::new(FeatureParams::default()).detect(&Frame::new(640, 480, &frame));
+    for arm in ArmId::ALL {
+        let f = found[arm.index()].unwrap_or_else(|| panic!("arm {arm:?}'s pad not found"));
+        let p = world.flange_pose_base(arm).pos_m;
+        let ours = project_from_base(&params.camera, controller.camera_from_base(arm.index()), &p)
+            .expect("in front of the camera");
+        let d = (f.point_px[0] - ours[0]).hypot(f.point_px[1] - ours[1]);
+        assert!(
+            d < 0.3,
+            "arm {arm:?}: found at {:?} px ({} px area), the config projects the flange at {ours:?}",
+            f.point_px,
+            f.area_px
+        );
+    }
+}

@@ -38,10 +38,11 @@ pub mod node;
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
-/// Version of this message contract. Bump it with every change of any type's layout or meaning.
+/// Version of this message contract. Bump it with every change of any type's layout or meaning
+/// (2: [`ImageFeatures`] added).
 /// Each service carries it as the attribute [`services::SCHEMA_ATTRIBUTE`]; a peer with another
 /// version is refused at service open.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Arms in the cell.
 pub const NUM_ARMS: usize = 2;
@@ -241,6 +242,52 @@ impl PoseCorrection {
             model_id: 0,
             delta: [[0.0; POSE_DIM]; NUM_ARMS],
         }
+    }
+}
+
+/// Published by perception once per processed frame beside the correction: each arm's image
+/// point feature for IBVS (seed 003's centroid feature), the centroid of the disc the end
+/// effector shows the camera, px (u right, v down, pixel centres at half-integers).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("vservo::ImageFeatures")]
+pub struct ImageFeatures {
+    pub schema_version: u32,
+    /// Per arm non-zero when its feature was found in this frame; a feature not found must
+    /// never be servoed on.
+    pub found: [u8; NUM_ARMS],
+    pub _reserved: [u8; 2],
+    /// Feature counter.
+    pub seq: u64,
+    /// Sequence number and capture time of the camera frame the features come from.
+    pub image_seq: u64,
+    pub image_stamp_ns: u64,
+    /// Per arm `[u, v]`, px.
+    pub points_px: [[f64; 2]; NUM_ARMS],
+    /// Per arm the pixels the feature's blob covers (how much of the disc was seen).
+    pub area_px: [u32; NUM_ARMS],
+}
+
+impl ImageFeatures {
+    /// Features of no arm found, with the current schema version.
+    pub fn new(seq: u64) -> Self {
+        Self {
+            schema_version: SCHEMA_VERSION,
+            found: [0; NUM_ARMS],
+            _reserved: [0; 2],
+            seq,
+            image_seq: 0,
+            image_stamp_ns: 0,
+            points_px: [[0.0; 2]; NUM_ARMS],
+            area_px: [0; NUM_ARMS],
+        }
+    }
+
+    /// Both arms' points when both were found and are finite.
+    pub fn both(&self) -> Option<[[f64; 2]; NUM_ARMS]> {
+        let ok = self.found.iter().all(|f| *f != 0)
+            && self.points_px.iter().flatten().all(|v| v.is_finite());
+        ok.then_some(self.points_px)
     }
 }
 
@@ -637,6 +684,7 @@ assert_size!(Wrench, 48);
 assert_size!(ArmState, 3 * 48 + 3 * 48 + 8);
 assert_size!(RobotState, 24 + 2 * 296);
 assert_size!(PoseCorrection, 56 + 96);
+assert_size!(ImageFeatures, 32 + 32 + 8);
 assert_size!(FrameHeader, 40);
 assert_size!(LatencySummary, 32);
 assert_size!(ControllerStatus, 80 + 64);

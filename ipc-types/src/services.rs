@@ -56,6 +56,8 @@ pub const ROBOT_STATE: PubSubSpec = PubSubSpec {
 pub const ROBOT_STATE_MAX_BUFFER: usize = 64;
 /// perception -> rt-controller, once per processed frame.
 pub const POSE_CORRECTION: PubSubSpec = PubSubSpec::latest("vservo/pose_correction");
+/// perception -> rt-controller, once per processed frame: the IBVS point features.
+pub const IMAGE_FEATURES: PubSubSpec = PubSubSpec::latest("vservo/image_features");
 /// camera (real or simulated) -> perception: [`crate::FrameHeader`] plus `[u8]` pixels.
 pub const CAMERA_FRAME: PubSubSpec = PubSubSpec::latest("vservo/camera_frame");
 /// rt-controller -> anyone, at the status rate and on every mode change.

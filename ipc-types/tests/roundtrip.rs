@@ -90,6 +90,11 @@ proptest! {
     }
 
     #[test]
+    fn image_features(seed: u64) {
+        pubsub_roundtrip::<ImageFeatures>("t/image_features", random(&mut rng_from(seed)));
+    }
+
+    #[test]
     fn controller_status(seed: u64) {
         pubsub_roundtrip::<ControllerStatus>("t/controller_status", random(&mut rng_from(seed)));
     }

@@ -5,12 +5,24 @@ use ipc_types::node::{
     self, CycleError, FrameService, OpenError, PubSub, Publisher, ReqRes, Server, Subscriber, Svc,
 };
 use ipc_types::services::{
-    CAMERA_FRAME, PERCEPTION_COMMAND, POSE_CORRECTION, ROBOT_STATE, ROBOT_STATE_MAX_BUFFER,
+    CAMERA_FRAME, IMAGE_FEATURES, PERCEPTION_COMMAND, POSE_CORRECTION, ROBOT_STATE,
+    ROBOT_STATE_MAX_BUFFER,
 };
-use ipc_types::{CommandReply, FrameHeader, OperatorCommand, PoseCorrection, RobotState};
+use ipc_types::{
+    CommandReply, FrameHeader, ImageFeatures, OperatorCommand, PoseCorrection, RobotState,
+};
 
 /// Name of the perception process's iceoryx2 node.
 pub const NODE_NAME: &str = "vservo-perception";
+
+/// The services perception's ports belong to, kept open as long as the ports.
+type Services = (
+    FrameService,
+    PubSub<RobotState>,
+    PubSub<PoseCorrection>,
+    PubSub<ImageFeatures>,
+    ReqRes<OperatorCommand, CommandReply>,
+);
 
 /// Every port of the perception process.
 #[derive(Debug)]
@@ -18,13 +30,9 @@ pub struct PerceptionIpc {
     frames: iceoryx2::port::subscriber::Subscriber<Svc, [u8], FrameHeader>,
     states: Subscriber<RobotState>,
     corrections: Publisher<PoseCorrection>,
+    features: Publisher<ImageFeatures>,
     commands: Server<OperatorCommand, CommandReply>,
-    _services: (
-        FrameService,
-        PubSub<RobotState>,
-        PubSub<PoseCorrection>,
-        ReqRes<OperatorCommand, CommandReply>,
-    ),
+    _services: Services,
     _node: Node<Svc>,
 }
 
@@ -40,6 +48,7 @@ impl PerceptionIpc {
         let frame_service = node::open_frames(&node, &CAMERA_FRAME)?;
         let state_service = node::open_pubsub::<RobotState>(&node, &ROBOT_STATE)?;
         let correction_service = node::open_pubsub::<PoseCorrection>(&node, &POSE_CORRECTION)?;
+        let feature_service = node::open_pubsub::<ImageFeatures>(&node, &IMAGE_FEATURES)?;
         let command_service =
             node::open_reqres::<OperatorCommand, CommandReply>(&node, &PERCEPTION_COMMAND)?;
         let frames = frame_service
@@ -56,11 +65,13 @@ impl PerceptionIpc {
             // A deep buffer: every state since the last poll goes into the pose history.
             states: node::subscriber(&state_service, &ROBOT_STATE, ROBOT_STATE_MAX_BUFFER)?,
             corrections: node::publisher(&correction_service, &POSE_CORRECTION)?,
+            features: node::publisher(&feature_service, &IMAGE_FEATURES)?,
             commands,
             _services: (
                 frame_service,
                 state_service,
                 correction_service,
+                feature_service,
                 command_service,
             ),
             _node: node,
@@ -112,6 +123,14 @@ impl PerceptionIpc {
     /// [`CycleError::Loan`] or [`CycleError::Send`].
     pub fn publish_correction(&self, correction: &PoseCorrection) -> Result<(), CycleError> {
         node::publish(&self.corrections, correction)
+    }
+
+    /// Publishes the IBVS features of a frame.
+    ///
+    /// # Errors
+    /// [`CycleError::Loan`] or [`CycleError::Send`].
+    pub fn publish_features(&self, features: &ImageFeatures) -> Result<(), CycleError> {
+        node::publish(&self.features, features)
     }
 
     /// Answers every pending operator command (at most 4 per call) with `handle`.

@@ -6,6 +6,7 @@
 //! - [`model`]: the tract-onnx runner. Loads `encoder.onnx`/`head.onnx` (and `full.onnx`), checks them
 //!   against the contract at start-up, caches the target's pooled features and runs one encoder and one
 //!   head per frame; a non-finite output is returned as invalid, a frame of the wrong size is rejected.
+//! - [`features`]: the IBVS point features, each end effector's disc centroid in the image.
 //! - [`cli_infer`]: `perception infer`, one inference from PNG files, printed as JSON.
 //! - `ipc`: the process's iceoryx2 side.
 //!
@@ -29,6 +30,7 @@
 //! ```
 
 pub mod cli_infer;
+pub mod features;
 pub mod ipc;
 pub mod model;
 pub mod preprocess;

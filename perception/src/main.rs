@@ -5,10 +5,15 @@
 //! `PoseCorrection` stamped with the frame's sequence and capture time. Without `--model` it
 //! publishes invalid corrections only (perception alive, nothing to servo on). Target capture
 //! is an operator command: the newest frame becomes the target and its features are cached.
+//! For IBVS it also publishes each new frame's point features (`ImageFeatures`: each end
+//! effector's disc centroid, `perception::features`), with or without a model.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use ipc_types::{CommandKind, CommandReply, Encoding, PoseCorrection, RejectReason, RobotState};
+use ipc_types::{
+    CommandKind, CommandReply, Encoding, ImageFeatures, PoseCorrection, RejectReason, RobotState,
+};
+use perception::features::{FeatureParams, PadDetector};
 use perception::ipc::PerceptionIpc;
 use perception::model::{Definet, LoadOptions};
 use perception::preprocess::Frame;
@@ -194,6 +199,9 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut last_frame_size = (0usize, 0usize);
     let mut last_frame_stamp: Option<u64> = None;
     let mut seq = 0u64;
+    let mut detector = PadDetector::new(FeatureParams::default());
+    let mut feature_seq = 0u64;
+    let mut features_found = [0u64; 2];
     let (mut rejected_frames, mut unused_frames, mut invalid) = (0u64, 0u64, 0u64);
 
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
@@ -292,6 +300,21 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             last_frame.clear();
             last_frame.extend_from_slice(pixels);
             last_frame_size = (header.width as usize, header.height as usize);
+            // The IBVS features need no robot state and no model.
+            let mut f = ImageFeatures::new(feature_seq);
+            f.image_seq = header.seq;
+            f.image_stamp_ns = header.stamp_ns;
+            let found = detector.detect(&Frame::new(last_frame_size.0, last_frame_size.1, pixels));
+            for (a, x) in found.iter().enumerate() {
+                if let Some(x) = x {
+                    f.found[a] = 1;
+                    f.points_px[a] = x.point_px;
+                    f.area_px[a] = x.area_px;
+                    features_found[a] += 1;
+                }
+            }
+            ipc.publish_features(&f)?;
+            feature_seq += 1;
             let Some(state) = state_at(&history, header.stamp_ns).copied() else {
                 return Ok(None);
             };
@@ -335,7 +358,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     eprintln!(
-        "perception: stopped after {seq} corrections ({invalid} invalid), {rejected_frames} frames rejected, {unused_frames} repeated or without a matching robot state"
+        "perception: stopped after {seq} corrections ({invalid} invalid), {rejected_frames} frames rejected, {unused_frames} repeated or without a matching robot state; IBVS features of {feature_seq} frames, arm A found in {}, arm B in {}",
+        features_found[0], features_found[1]
     );
     Ok(())
 }

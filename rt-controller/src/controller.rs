@@ -80,6 +80,18 @@ pub struct FeatureObservation {
     pub points_px: [[f64; 2]; NUM_ARMS],
 }
 
+impl FeatureObservation {
+    /// Perception's features of one frame, when both arms' were found (IBVS servos both arms
+    /// on one image; an arm whose feature was not found leaves the last observation to go
+    /// stale, so the arms hold).
+    pub fn from_message(f: &ipc_types::ImageFeatures) -> Option<Self> {
+        f.both().map(|points_px| Self {
+            stamp_ns: f.image_stamp_ns,
+            points_px,
+        })
+    }
+}
+
 /// Everything one step consumes.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleInputs {

@@ -4,7 +4,7 @@
 
 use ipc_types::ControllerStatus;
 
-use crate::controller::{Controller, CycleInputs, CycleOutputs};
+use crate::controller::{Controller, CycleInputs, CycleOutputs, FeatureObservation};
 use crate::ipc::ControllerIpc;
 use crate::runner::MessageIo;
 
@@ -26,6 +26,10 @@ impl MessageIo for IpcMessages {
     fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller) {
         match self.ipc.newest_correction() {
             Ok(c) => inputs.correction = c,
+            Err(_) => self.errors += 1,
+        }
+        match self.ipc.newest_features() {
+            Ok(f) => inputs.features = f.as_ref().and_then(FeatureObservation::from_message),
             Err(_) => self.errors += 1,
         }
         if self

@@ -7,7 +7,8 @@
 //! syscall), and a helper thread owns [`ControllerIpc`] and moves the messages:
 //! - state and status: loop -> mailbox -> helper -> publish (latest value; the helper polls at
 //!   twice the control rate, so state reaches subscribers within half a period);
-//! - corrections: subscriber -> helper -> mailbox -> loop (latest value, as the service is);
+//! - corrections and IBVS features: subscriber -> helper -> mailbox -> loop (latest value, as
+//!   the services are);
 //! - operator commands: the helper takes one request, hands it to the loop and waits (off the
 //!   hard loop) for the controller's reply, then responds; a loop that does not answer in
 //!   [`COMMAND_TIMEOUT`] gets the request answered `NotReady`.
@@ -19,10 +20,11 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ipc_types::{
-    CommandReply, ControllerStatus, OperatorCommand, PoseCorrection, RejectReason, RobotState,
+    CommandReply, ControllerStatus, ImageFeatures, OperatorCommand, PoseCorrection, RejectReason,
+    RobotState,
 };
 
-use crate::controller::{Controller, CycleInputs, CycleOutputs};
+use crate::controller::{Controller, CycleInputs, CycleOutputs, FeatureObservation};
 use crate::ipc::ControllerIpc;
 use crate::runner::MessageIo;
 
@@ -110,6 +112,7 @@ pub struct ThreadedIpc {
     state: MailboxWriter<RobotState>,
     status: MailboxWriter<ControllerStatus>,
     corrections: MailboxReader<PoseCorrection>,
+    features: MailboxReader<ImageFeatures>,
     commands: MailboxReader<(u64, OperatorCommand)>,
     replies: MailboxWriter<(u64, CommandReply)>,
     stop: Arc<AtomicBool>,
@@ -137,6 +140,7 @@ impl ThreadedIpc {
         let (state_w, mut state_r) = mailbox(RobotState::new(0, 0));
         let (status_w, mut status_r) = mailbox(ControllerStatus::new(0, 0));
         let (mut corr_w, corr_r) = mailbox(PoseCorrection::new(0));
+        let (mut feat_w, feat_r) = mailbox(ImageFeatures::new(0));
         let (mut cmd_w, cmd_r) =
             mailbox((0u64, OperatorCommand::new(ipc_types::CommandKind::Ping, 0)));
         let (reply_w, mut reply_r) =
@@ -175,6 +179,11 @@ impl ThreadedIpc {
                         Ok(None) => {}
                         Err(_) => errors += 1,
                     }
+                    match ipc.newest_features() {
+                        Ok(Some(f)) => feat_w.write(f),
+                        Ok(None) => {}
+                        Err(_) => errors += 1,
+                    }
                     let served = ipc.serve_commands(|cmd| {
                         token += 1;
                         cmd_w.write((token, *cmd));
@@ -208,6 +217,7 @@ impl ThreadedIpc {
             state: state_w,
             status: status_w,
             corrections: corr_r,
+            features: feat_r,
             commands: cmd_r,
             replies: reply_w,
             stop,
@@ -239,6 +249,9 @@ impl MessageIo for ThreadedIpc {
     fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller) {
         if let Some(c) = self.corrections.read() {
             inputs.correction = Some(c);
+        }
+        if let Some(f) = self.features.read() {
+            inputs.features = FeatureObservation::from_message(&f);
         }
         if let Some((token, cmd)) = self.commands.read() {
             let reply = controller.handle_command(&cmd);
