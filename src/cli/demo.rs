@@ -24,11 +24,11 @@ use clap::Args as ClapArgs;
 use hal::kinematics::pose_delta;
 use ipc_types::node::{self, Svc};
 use ipc_types::services::{
-    CAMERA_FRAME, CONTROLLER_STATUS, POSE_CORRECTION, ROBOT_STATE, SIM_TRUTH,
+    CAMERA_FRAME, CONTROLLER_STATUS, IMAGE_FEATURES, POSE_CORRECTION, ROBOT_STATE, SIM_TRUTH,
 };
 use ipc_types::{
-    CommandKind, ControllerMode, ControllerStatus, FrameHeader, Pose, PoseCorrection, RobotState,
-    ServoLaw, SimTruth,
+    CommandKind, ControllerMode, ControllerStatus, FrameHeader, ImageFeatures, Pose,
+    PoseCorrection, RobotState, ServoLaw, SimTruth,
 };
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -143,6 +143,7 @@ struct Watch {
     status: node::Subscriber<ControllerStatus>,
     states: node::Subscriber<RobotState>,
     corrections: node::Subscriber<PoseCorrection>,
+    features: node::Subscriber<ImageFeatures>,
     frames: iceoryx2::port::subscriber::Subscriber<Svc, [u8], FrameHeader>,
     last_truth: Option<SimTruth>,
     last_status: Option<ControllerStatus>,
@@ -151,14 +152,18 @@ struct Watch {
     frame_header: Option<FrameHeader>,
     recorder: Recorder,
     last_recorded_frame_ns: u64,
-    _services: (
-        node::PubSub<SimTruth>,
-        node::PubSub<ControllerStatus>,
-        node::PubSub<RobotState>,
-        node::PubSub<PoseCorrection>,
-        node::FrameService,
-    ),
+    _services: WatchServices,
 }
+
+/// The services the demo's subscriptions belong to.
+type WatchServices = (
+    node::PubSub<SimTruth>,
+    node::PubSub<ControllerStatus>,
+    node::PubSub<RobotState>,
+    node::PubSub<PoseCorrection>,
+    node::PubSub<ImageFeatures>,
+    node::FrameService,
+);
 
 impl Watch {
     fn open(n: &iceoryx2::prelude::Node<Svc>, recorder: Recorder) -> anyhow::Result<Self> {
@@ -166,6 +171,7 @@ impl Watch {
         let status = node::open_pubsub::<ControllerStatus>(n, &CONTROLLER_STATUS)?;
         let states = node::open_pubsub::<RobotState>(n, &ROBOT_STATE)?;
         let corrections = node::open_pubsub::<PoseCorrection>(n, &POSE_CORRECTION)?;
+        let features = node::open_pubsub::<ImageFeatures>(n, &IMAGE_FEATURES)?;
         let frames = node::open_frames(n, &CAMERA_FRAME)?;
         Ok(Self {
             truth: node::subscriber(&truth, &SIM_TRUTH, 1)?,
@@ -176,6 +182,7 @@ impl Watch {
                 ipc_types::services::ROBOT_STATE_MAX_BUFFER,
             )?,
             corrections: node::subscriber(&corrections, &POSE_CORRECTION, 1)?,
+            features: node::subscriber(&features, &IMAGE_FEATURES, 1)?,
             frames: frames
                 .subscriber_builder()
                 .buffer_size(1)
@@ -188,7 +195,7 @@ impl Watch {
             frame_header: None,
             recorder,
             last_recorded_frame_ns: 0,
-            _services: (truth, status, states, corrections, frames),
+            _services: (truth, status, states, corrections, features, frames),
         })
     }
 
@@ -204,6 +211,9 @@ impl Watch {
         if let Some(c) = node::newest(&self.corrections, 4)? {
             self.recorder.correction(&c)?;
             self.last_correction = Some(c);
+        }
+        if let Some(f) = node::newest(&self.features, 4)? {
+            self.recorder.features(&f)?;
         }
         while let Some(s) = self
             .states

@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use base64::Engine;
-use ipc_types::{ControllerStatus, FrameHeader, Pose, PoseCorrection, RobotState};
+use ipc_types::{ControllerStatus, FrameHeader, ImageFeatures, Pose, PoseCorrection, RobotState};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -18,6 +18,7 @@ use std::path::Path;
 struct Channels {
     robot_state: u16,
     correction: u16,
+    features: u16,
     status: u16,
     image: u16,
 }
@@ -84,6 +85,16 @@ impl Recorder {
                 "inference_ms": {"type": "number"}, "model_id": {"type": "string"},
                 "delta": {"type": "array", "items": numbers()}}}),
         )?;
+        let features = channel(
+            "/image_features",
+            "vservo.ImageFeatures",
+            json!({"type": "object", "properties": {
+                "seq": {"type": "integer"}, "image_seq": {"type": "integer"},
+                "image_stamp_ns": {"type": "integer"},
+                "found": {"type": "array", "items": {"type": "boolean"}},
+                "points_px": {"type": "array", "items": numbers()},
+                "area_px": {"type": "array", "items": {"type": "integer"}}}}),
+        )?;
         let status = channel(
             "/controller_status",
             "vservo.ControllerStatus",
@@ -107,6 +118,7 @@ impl Recorder {
             channels: Channels {
                 robot_state,
                 correction,
+                features,
                 status,
                 image,
             },
@@ -155,6 +167,16 @@ impl Recorder {
             "image_stamp_ns": c.image_stamp_ns, "inference_ms": c.inference_ns as f64 / 1e6,
             "model_id": format!("{:016x}", c.model_id), "delta": c.delta});
         self.write(self.channels.correction, c.publish_stamp_ns, &m)
+    }
+
+    /// Records one frame's IBVS features.
+    ///
+    /// # Errors
+    /// On a write failure.
+    pub fn features(&mut self, f: &ImageFeatures) -> anyhow::Result<()> {
+        let m = json!({"seq": f.seq, "image_seq": f.image_seq, "image_stamp_ns": f.image_stamp_ns,
+            "found": f.found.map(|x| x != 0), "points_px": f.points_px, "area_px": f.area_px});
+        self.write(self.channels.features, f.image_stamp_ns, &m)
     }
 
     /// Records one controller status.
@@ -211,6 +233,10 @@ mod tests {
         state.arms[1].ee_pose.pos_m = [0.1, 0.2, 0.3];
         rec.robot_state(&state).unwrap();
         rec.correction(&PoseCorrection::new(4)).unwrap();
+        let mut f = ImageFeatures::new(6);
+        f.found = [1, 0];
+        f.points_px[0] = [171.75, 240.0];
+        rec.features(&f).unwrap();
         rec.status(&ControllerStatus::new(5, 2_000)).unwrap();
         rec.image(
             &FrameHeader::mono8(4, 2, 6, 3_000),
@@ -227,6 +253,10 @@ mod tests {
             if message.channel.topic == "/robot_state" {
                 assert_eq!(value["arms"][1]["ee_pose"]["pos_m"][2], 0.3);
             }
+            if message.channel.topic == "/image_features" {
+                assert_eq!(value["found"], json!([true, false]));
+                assert_eq!(value["points_px"][0][0], 171.75);
+            }
             if message.channel.topic == "/camera/image" {
                 assert_eq!(
                     message.channel.schema.as_ref().unwrap().name,
@@ -241,6 +271,7 @@ mod tests {
             [
                 "/robot_state",
                 "/pose_correction",
+                "/image_features",
                 "/controller_status",
                 "/camera/image"
             ]
