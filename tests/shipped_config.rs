@@ -11,12 +11,17 @@ use rt_controller::controller::Controller;
 use rt_controller::laws::project_from_base;
 use sim_hal::camera::{Camera, CameraParams};
 
-#[test]
-fn the_shipped_camera_and_mountings_project_each_flange_where_the_simulated_camera_sees_it() {
+/// The shipped config's parameters and a controller on them (its camera model).
+fn shipped() -> (rt_controller::config::Params, Controller) {
     let config = Config::parse(include_str!("../config/sim.toml"), "config/sim.toml")
         .expect("the shipped config parses");
     let params = config.params();
-    let controller = Controller::new(params);
+    (params, Controller::new(params))
+}
+
+#[test]
+fn the_shipped_camera_and_mountings_project_each_flange_where_the_simulated_camera_sees_it() {
+    let (params, controller) = shipped();
     let camera = Camera::new(CameraParams::default()).expect("camera");
     let mut worst: f64 = 0.0;
     for arm in ArmId::ALL {
@@ -57,10 +62,7 @@ fn perception_finds_each_pad_in_a_rendered_frame_where_the_config_projects_its_f
     use perception::preprocess::Frame;
     use sim_hal::world::{World, WorldConfig};
 
-    let config = Config::parse(include_str!("../config/sim.toml"), "config/sim.toml")
-        .expect("the shipped config parses");
-    let params = config.params();
-    let controller = Controller::new(params);
+    let (params, controller) = shipped();
     let mut world = World::new(WorldConfig::default()).expect("world");
     // Let the pressed cloth settle under the pads.
     for _ in 0..200 {
