@@ -23,6 +23,8 @@ def command_flags(c: dict) -> str:
         out.append(f"--pool-grid {c['pool_grid']}")
     if c.get("target_ft"):
         out.append("--target-ft")
+    if c.get("label", "pad") != "pad":
+        out.append(f"--label {c['label']}")
     if c.get("seed", 0) != 0:
         out.append(f"--seed {c['seed']}")
     if c.get("init_seed") is not None and c.get("init_seed") != c.get("seed", 0):
@@ -68,6 +70,11 @@ def main(model_dir: str, about: str) -> None:
     g = c.get("pool_grid", 1)
     pooling = "global average pooling (the paper's)" if g == 1 else f"average pooling into {g} x {g} cells, flattened"
     table = "\n".join(rows)
+    label = (
+        "the fabric label (the pads' pose difference corrected by how the cloth slipped under each pad between the two captures: where the fabric says the pad should go); the validation MAE below is against it"
+        if c.get("label", "pad") == "fabric"
+        else "the pads' pose difference (the paper's)"
+    )
     augment = f"; F/T noise augmentation sigma {m['augmentation']['ft_noise_sigma']}" if m.get("augmentation", {}).get("ft_noise_sigma") else ""
     base = ""
     bp = os.path.join(model_dir, "metrics_base.json")
@@ -87,6 +94,7 @@ def main(model_dir: str, about: str) -> None:
 - Data: {d['pairs']} pairs, {d['split']}: {d['train_pairs']} training pairs
   ({d.get('train_samples_per_epoch')} samples per epoch: {d.get('train_sampling', '')}), {d['val_pairs']} validation pairs.
   Made by `{m['dataset'].get('collect_command', '')}`.
+- Labels: {label}.
 - Training: `training/train.sh {','.join(d.get('dirs', []))} {model_dir}{flags}`
   ({m['optimizer']}, {m['loss']}{augment}); best epoch {m['best_epoch']} of {len(hist)}.{base}
 
