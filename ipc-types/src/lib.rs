@@ -702,6 +702,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn image_features_give_points_only_when_both_arms_were_found_and_finite() {
+        let mut f = ImageFeatures::new(1);
+        assert_eq!(f.both(), None);
+        f.found = [1, 1];
+        f.points_px = [[171.75, 240.0], [468.2, 240.0]];
+        assert_eq!(f.both(), Some(f.points_px));
+        f.found[1] = 0;
+        assert_eq!(f.both(), None, "arm B not found");
+        f.found[1] = 1;
+        f.points_px[0][1] = f64::NAN;
+        assert_eq!(f.both(), None, "a NaN point");
+    }
+
+    #[test]
     fn codes_round_trip() {
         for m in [
             ControllerMode::Idle,
