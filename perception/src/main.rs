@@ -202,6 +202,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut detector = PadDetector::new(FeatureParams::default());
     let mut feature_seq = 0u64;
     let mut features_found = [0u64; 2];
+    // The frame taken by this iteration, if any: its sequence number and capture stamp.
+    let mut new_frame: Option<(u64, u64)> = None;
     let (mut rejected_frames, mut unused_frames, mut invalid) = (0u64, 0u64, 0u64);
 
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
@@ -300,21 +302,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             last_frame.clear();
             last_frame.extend_from_slice(pixels);
             last_frame_size = (header.width as usize, header.height as usize);
-            // The IBVS features need no robot state and no model.
-            let mut f = ImageFeatures::new(feature_seq);
-            f.image_seq = header.seq;
-            f.image_stamp_ns = header.stamp_ns;
-            let found = detector.detect(&Frame::new(last_frame_size.0, last_frame_size.1, pixels));
-            for (a, x) in found.iter().enumerate() {
-                if let Some(x) = x {
-                    f.found[a] = 1;
-                    f.points_px[a] = x.point_px;
-                    f.area_px[a] = x.area_px;
-                    features_found[a] += 1;
-                }
-            }
-            ipc.publish_features(&f)?;
-            feature_seq += 1;
+            new_frame = Some((header.seq, header.stamp_ns));
             let Some(state) = state_at(&history, header.stamp_ns).copied() else {
                 return Ok(None);
             };
@@ -355,6 +343,24 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 }
             }
             None => std::thread::sleep(Duration::from_micros(500)),
+        }
+        // The IBVS features of a new frame, after its correction is out (they need no robot
+        // state and no model): on the copy of the frame, the shared-memory sample released.
+        if let Some((image_seq, image_stamp_ns)) = new_frame.take() {
+            let mut f = ImageFeatures::new(feature_seq);
+            f.image_seq = image_seq;
+            f.image_stamp_ns = image_stamp_ns;
+            let frame = Frame::new(last_frame_size.0, last_frame_size.1, &last_frame);
+            for (a, x) in detector.detect(&frame).iter().enumerate() {
+                if let Some(x) = x {
+                    f.found[a] = 1;
+                    f.points_px[a] = x.point_px;
+                    f.area_px[a] = x.area_px;
+                    features_found[a] += 1;
+                }
+            }
+            ipc.publish_features(&f)?;
+            feature_seq += 1;
         }
     }
     eprintln!(
