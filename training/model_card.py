@@ -13,20 +13,24 @@ import sys
 def command_flags(c: dict) -> str:
     """The train.sh options that reproduce a run, from its recorded config."""
     out = []
-    if c.get("no_ft"):
-        out.append("--no-ft")
-    if c.get("fusion", "late") != "late":
-        out.append(f"--fusion {c['fusion']}")
-    if c.get("input_pool", 1) != 1:
-        out.append(f"--input-pool {c['input_pool']}")
-    if c.get("pool_grid", 1) != 1:
-        out.append(f"--pool-grid {c['pool_grid']}")
-    if c.get("target_ft"):
-        out.append("--target-ft")
-    if c.get("label", "pad") != "pad":
-        out.append(f"--label {c['label']}")
-    if c.get("seed", 0) != 0:
-        out.append(f"--seed {c['seed']}")
+    # (config key, train.sh flag, default): a switch where the default is False, else a valued
+    # option written when it differs from its default; in the order train.sh prints them.
+    options = [
+        ("no_ft", "--no-ft", False),
+        ("fusion", "--fusion", "late"),
+        ("input_pool", "--input-pool", 1),
+        ("pool_grid", "--pool-grid", 1),
+        ("target_ft", "--target-ft", False),
+        ("label", "--label", "pad"),
+        ("seed", "--seed", 0),
+    ]
+    for key, flag, default in options:
+        value = c.get(key, default)
+        if default is False:
+            if value:
+                out.append(flag)
+        elif value != default:
+            out.append(f"{flag} {value}")
     if c.get("init_seed") is not None and c.get("init_seed") != c.get("seed", 0):
         out.append(f"--init-seed {c['init_seed']}")
     if c.get("init"):
