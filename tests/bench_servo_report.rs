@@ -23,6 +23,13 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
             .unwrap_or_else(|| panic!("{k}[{i}] in {e}"))
     };
     assert!(f("slip_shift_deg", 0) > 0.5, "no slip to check in {e}");
+    // The slip happened in the perturbation move: it is there when the servo starts, and the
+    // oracle's way back to the target does not change it.
+    assert!(
+        (f("start_slip_shift_deg", 0) - f("slip_shift_deg", 0)).abs() < 0.05,
+        "{e}"
+    );
+    assert_eq!(m["slipped_in_perturbation"].as_u64(), Some(1), "{m}");
     for arm in 0..2 {
         // The oracle ends on the target pose (micrometres), so the distance from there to the
         // fabric-consistent pose is the slip's shift of that pose.

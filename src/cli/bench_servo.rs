@@ -219,6 +219,11 @@ struct Episode {
     /// fabric (pads masked in the image, force/torque) aims there, not at the target.
     slip_shift_mm: [f64; 2],
     slip_shift_deg: [f64; 2],
+    /// The same shift at the servo start: what the perturbation move's slip did. A method that
+    /// sees only the fabric cannot reach the target pose from an episode whose start shift is
+    /// beyond the tolerance; a shift that grows from here to the end was the servo run's own.
+    start_slip_shift_mm: [f64; 2],
+    start_slip_shift_deg: [f64; 2],
     /// Per arm, the final pad pose's distance from that fabric-consistent pose, mm and deg:
     /// how well the method put the fabric back, whatever the slip.
     fabric_error_mm: [f64; 2],
@@ -242,9 +247,9 @@ struct Episode {
 }
 
 #[derive(Debug, Serialize)]
-struct Quantiles {
-    median: f64,
-    p95: f64,
+pub(crate) struct Quantiles {
+    pub median: f64,
+    pub p95: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -273,6 +278,11 @@ struct MethodReport {
     /// Episodes where the slip moved some arm's fabric-consistent pose beyond the tolerance:
     /// restoring the fabric cannot meet the pose criterion there.
     slipped_beyond_tolerance: usize,
+    /// Of those, the episodes whose perturbation move had already slipped beyond the tolerance
+    /// when the servo started (the same episodes for every method: the perturbation runs before
+    /// the method does). `1 - slipped_in_perturbation / episodes` bounds the success rate of any
+    /// method that restores the fabric.
+    slipped_in_perturbation: usize,
     /// Success over the other episodes, and its 95% interval.
     success_rate_without_slip: Option<f64>,
     success_ci95_without_slip: [f64; 2],
@@ -543,6 +553,27 @@ fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
     })
 }
 
+/// Per arm, a distance in mm and one in deg.
+type PerArmMmDeg = ([f64; NUM_ARMS], [f64; NUM_ARMS]);
+
+/// Per arm, from the pads and slips at the target and now: how far the slip moved the pad pose
+/// that puts the fabric back where the target's lay (its distance from the target pose, mm and
+/// deg), and the present pad's distance from that fabric-consistent pose.
+fn slip_shift(
+    at_target: &[(Planar, Planar); NUM_ARMS],
+    now: &[(Planar, Planar); NUM_ARMS],
+) -> (PerArmMmDeg, PerArmMmDeg) {
+    let mut shift = ([0.0; 2], [0.0; 2]);
+    let mut fabric_error = ([0.0; 2], [0.0; 2]);
+    for (i, ((pad_t, slip_t), (pad_n, slip_n))) in at_target.iter().zip(now).enumerate() {
+        // The pad pose whose patch lies where the target's patch lay.
+        let fabric_pose = pad_t * slip_t * slip_n.inverse();
+        (shift.0[i], shift.1[i]) = planar_distance(&fabric_pose, pad_t);
+        (fabric_error.0[i], fabric_error.1[i]) = planar_distance(pad_n, &fabric_pose);
+    }
+    (shift, fabric_error)
+}
+
 /// Writes `--record`'s captures of `episodes` (taken out of them) into `dir`, one data-set
 /// episode per servo episode.
 fn write_record(
@@ -686,6 +717,7 @@ fn episode(
     let (initial_mm, initial_deg) = errors(world, &target);
     let initial_height_mm = world.contact().max_height_m() * 1e3;
     let initial_offset = offsets(&at_target, &pads_and_slips(world));
+    let start_slip = slip_shift(&at_target, &pads_and_slips(world)).0;
 
     // Servo.
     r.hook.perceive = true;
@@ -743,16 +775,7 @@ fn episode(
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
     let final_offset = offsets(&at_target, &pads_and_slips(world));
-    let mut slip_shift = ([0.0; 2], [0.0; 2]);
-    let mut fabric_error = ([0.0; 2], [0.0; 2]);
-    for (i, ((pad_t, slip_t), (pad_f, slip_f))) in
-        at_target.into_iter().zip(pads_and_slips(world)).enumerate()
-    {
-        // The pad pose whose patch lies where the target's patch lay.
-        let fabric_pose = pad_t * slip_t * slip_f.inverse();
-        (slip_shift.0[i], slip_shift.1[i]) = planar_distance(&fabric_pose, &pad_t);
-        (fabric_error.0[i], fabric_error.1[i]) = planar_distance(&pad_f, &fabric_pose);
-    }
+    let (slip_shift, fabric_error) = slip_shift(&at_target, &pads_and_slips(world));
     inference_ns.append(&mut r.hook.inference_ns);
     let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
     let mean = |sum: &[f64; 3], k: usize| (sum[2] > 0.0).then(|| sum[k] / sum[2]);
@@ -782,6 +805,8 @@ fn episode(
         max_height_mm: world.contact().max_height_m() * 1e3,
         slip_shift_mm: slip_shift.0,
         slip_shift_deg: slip_shift.1,
+        start_slip_shift_mm: start_slip.0,
+        start_slip_shift_deg: start_slip.1,
         fabric_error_mm: fabric_error.0,
         fabric_error_deg: fabric_error.1,
         final_ssd: {
@@ -858,7 +883,8 @@ fn quantile(values: &mut [f64], q: f64) -> f64 {
     values[i]
 }
 
-fn quantiles(mut values: Vec<f64>) -> Quantiles {
+/// Median and p95 of `values` (NaN, null in JSON, when there are none).
+pub(crate) fn quantiles(mut values: Vec<f64>) -> Quantiles {
     Quantiles {
         median: quantile(&mut values, 0.5),
         p95: quantile(&mut values, 0.95),
@@ -890,10 +916,15 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
     let inference_ms = (!inference_ns.is_empty())
         .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
     let network = NetworkError::median(&episodes.iter().map(|e| e.network).collect::<Vec<_>>());
-    let slipped = |e: &Episode| {
-        e.slip_shift_mm.iter().any(|v| *v > TOL_MM) || e.slip_shift_deg.iter().any(|v| *v > TOL_DEG)
+    let beyond = |mm: &[f64; 2], deg: &[f64; 2]| {
+        mm.iter().any(|v| *v > TOL_MM) || deg.iter().any(|v| *v > TOL_DEG)
     };
+    let slipped = |e: &Episode| beyond(&e.slip_shift_mm, &e.slip_shift_deg);
     let n_slip = episodes.iter().filter(|e| slipped(e)).count();
+    let n_slip_start = episodes
+        .iter()
+        .filter(|e| beyond(&e.start_slip_shift_mm, &e.start_slip_shift_deg))
+        .count();
     let k_rest = episodes
         .iter()
         .filter(|e| !slipped(e) && e.converged)
@@ -902,6 +933,7 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         fabric_error_mm: quantiles(episodes.iter().flat_map(|e| e.fabric_error_mm).collect()),
         fabric_error_deg: quantiles(episodes.iter().flat_map(|e| e.fabric_error_deg).collect()),
         slipped_beyond_tolerance: n_slip,
+        slipped_in_perturbation: n_slip_start,
         success_rate_without_slip: (n > n_slip).then(|| k_rest as f64 / (n - n_slip) as f64),
         success_ci95_without_slip: wilson(k_rest, n - n_slip),
         network,
@@ -1151,9 +1183,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     for (name, m) in &report.methods {
         println!(
-            "{name}: {} of {} episodes slipped beyond the tolerance (the fabric-consistent pose of an arm is over {TOL_MM} mm or {TOL_DEG} deg from its target); success over the others {}; final error against the fabric-consistent pose (median / p95) {:.3} / {:.3} mm, {:.3} / {:.3} deg",
+            "{name}: {} of {} episodes slipped beyond the tolerance (the fabric-consistent pose of an arm is over {TOL_MM} mm or {TOL_DEG} deg from its target), {} of them in the perturbation move, before the servo started (a method that restores the fabric succeeds in at most {:.2}); success over the others {}; final error against the fabric-consistent pose (median / p95) {:.3} / {:.3} mm, {:.3} / {:.3} deg",
             m.slipped_beyond_tolerance,
             m.episodes.len(),
+            m.slipped_in_perturbation,
+            1.0 - m.slipped_in_perturbation as f64 / m.episodes.len().max(1) as f64,
             m.success_rate_without_slip.map_or("-".into(), |r| format!(
                 "{r:.2} [{:.2}, {:.2}]",
                 m.success_ci95_without_slip[0], m.success_ci95_without_slip[1]
