@@ -13,7 +13,8 @@
 //! It prints progress once a second and writes a report folder: `trajectories.svg` (x, y, rz
 //! error of each arm over time, the paper's Fig. 7), `ssd.svg` (SSD between target and current
 //! image, Fig. 8e), `target.png`, `error_initial.png` and `error_final.png` (|target - current|,
-//! Fig. 8c/8d), `summary.json`, and `recording.mcap` (every message of the run; Foxglove opens it).
+//! Fig. 8c/8d), `summary.json`, and `recording.mcap` (every message of the run and the world's
+//! ground truth; Foxglove opens it).
 //! The ground truth comes from the world's `SimTruth`, which the controller never reads.
 
 use crate::cli::bench_servo::{self, Scenario, TOL_DEG, TOL_HEIGHT_MM, TOL_MM};
@@ -202,6 +203,7 @@ impl Watch {
     /// Reads everything pending; records it. Returns whether a new frame arrived.
     fn poll(&mut self) -> anyhow::Result<bool> {
         if let Some(t) = node::newest(&self.truth, 4)? {
+            self.recorder.truth(&t)?;
             self.last_truth = Some(t);
         }
         if let Some(s) = node::newest(&self.status, 4)? {
@@ -266,6 +268,15 @@ struct Summary {
     servo_time_s: f64,
     /// Whether servoing went on to the timeout after converging (`--full-window`).
     full_window: bool,
+    /// Of `servo_time_s`, the time the controller reported Holding: its corrections were stale
+    /// (older than `timeouts.stale_correction_ms` from their image) or refused, so the arms held.
+    /// Near the whole window when perception is starved of CPU.
+    holding_s: f64,
+    /// Over the servo phase's valid corrections the demo saw: perception's inference time, and
+    /// each correction's age when perception published it (image capture to publication, on
+    /// the bus clock), against the controller's `timeouts.stale_correction_ms`.
+    inference_ms: bench_servo::Quantiles,
+    correction_age_ms: bench_servo::Quantiles,
     error_units: &'static str,
     arms: [ArmSummary; 2],
     max_height_mm_initial: f64,
@@ -482,8 +493,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut last_truth_seq = 0;
     let ssd_initial = images::ssd(&target_frame, &initial_frame);
     let mut ssd_now = ssd_initial;
+    let mut holding_s = 0.0;
+    let mut last_poll = Instant::now();
+    let mut last_correction_seq = watch.last_correction.map(|c| c.seq);
+    let (mut inference_ms, mut correction_age_ms) = (Vec::new(), Vec::new());
     while t_start.elapsed().as_secs_f64() < args.timeout {
         let new_frame = watch.poll()?;
+        let now = Instant::now();
+        if watch.mode() == Some(ControllerMode::Holding) {
+            holding_s += (now - last_poll).as_secs_f64();
+        }
+        last_poll = now;
+        if let Some(c) = watch.last_correction
+            && Some(c.seq) != last_correction_seq
+        {
+            last_correction_seq = Some(c.seq);
+            if c.valid != 0 {
+                inference_ms.push(c.inference_ns as f64 * 1e-6);
+                correction_age_ms
+                    .push(c.publish_stamp_ns.saturating_sub(c.image_stamp_ns) as f64 * 1e-6);
+            }
+        }
         if new_frame && watch.frame.len() == target_frame.len() {
             ssd_now = images::ssd(&target_frame, &watch.frame);
             if let Some(h) = watch.frame_header {
@@ -602,6 +632,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         time_to_converge_s: converged_at,
         servo_time_s,
         full_window: args.full_window,
+        holding_s,
+        inference_ms: bench_servo::quantiles(inference_ms),
+        correction_age_ms: bench_servo::quantiles(correction_age_ms),
         error_units: "[x mm, y mm, rz deg], target minus current, each arm's base frame",
         arms: core::array::from_fn(|a| ArmSummary {
             initial_error: initial_errors[a],
@@ -643,6 +676,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             final_errors[1].map(|v| (v * 100.0).round() / 100.0),
             args.out.display()
         ),
+    }
+    if holding_s >= 0.1 * servo_time_s {
+        println!(
+            "vservo demo: the controller held the arms for {holding_s:.1} of the {servo_time_s:.1} s (stale or refused corrections; inference median {:.1} ms, correction age at publication median {:.1} / p95 {:.1} ms)",
+            summary.inference_ms.median,
+            summary.correction_age_ms.median,
+            summary.correction_age_ms.p95
+        );
     }
     Ok(())
 }

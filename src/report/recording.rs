@@ -3,10 +3,16 @@
 //! Every message is JSON with a JSON Schema (MCAP's `jsonschema` encoding), so Foxglove shows
 //! every field without a plugin; camera frames use the schema name `foxglove.RawImage`, which
 //! Foxglove's image panel understands. Log time is the message's own stamp.
+//!
+//! A simulated run also records the world's ground truth (`/sim/truth`: the true flange poses,
+//! the cloth's highest point, the fabric's force on each pad), which the controller never
+//! reads, so a plot can put the truth beside what the controller and perception believed.
 
 use anyhow::Context;
 use base64::Engine;
-use ipc_types::{ControllerStatus, FrameHeader, ImageFeatures, Pose, PoseCorrection, RobotState};
+use ipc_types::{
+    ControllerStatus, FrameHeader, ImageFeatures, Pose, PoseCorrection, RobotState, SimTruth,
+};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -21,6 +27,7 @@ struct Channels {
     features: u16,
     status: u16,
     image: u16,
+    truth: u16,
 }
 
 /// Writes an MCAP file.
@@ -113,6 +120,15 @@ impl Recorder {
                 "encoding": {"type": "string"}, "step": {"type": "integer"},
                 "data": {"type": "string", "contentEncoding": "base64"}}}),
         )?;
+        let truth = channel(
+            "/sim/truth",
+            "vservo.SimTruth",
+            json!({"type": "object", "properties": {
+                "seq": {"type": "integer"}, "stamp_ns": {"type": "integer"},
+                "flange_pose_base": {"type": "array", "items": pose_schema()},
+                "max_height_mm": {"type": "number"},
+                "pad_force_cell_n": {"type": "array", "items": numbers()}}}),
+        )?;
         Ok(Self {
             writer,
             channels: Channels {
@@ -121,6 +137,7 @@ impl Recorder {
                 features,
                 status,
                 image,
+                truth,
             },
             sequence: 0,
         })
@@ -197,6 +214,17 @@ impl Recorder {
         self.write(self.channels.status, s.stamp_ns, &m)
     }
 
+    /// Records one ground truth of the simulated world.
+    ///
+    /// # Errors
+    /// On a write failure.
+    pub fn truth(&mut self, t: &SimTruth) -> anyhow::Result<()> {
+        let poses: Vec<Value> = t.flange_pose_base.iter().map(pose_json).collect();
+        let m = json!({"seq": t.seq, "stamp_ns": t.stamp_ns, "flange_pose_base": poses,
+            "max_height_mm": t.max_height_m * 1e3, "pad_force_cell_n": t.pad_force_cell_n});
+        self.write(self.channels.truth, t.stamp_ns, &m)
+    }
+
     /// Records one Mono8 camera frame.
     ///
     /// # Errors
@@ -243,6 +271,10 @@ mod tests {
             &[1, 2, 3, 4, 5, 6, 7, 8],
         )
         .unwrap();
+        let mut truth = SimTruth::new(7, 4_000);
+        truth.max_height_m = 0.0012;
+        truth.flange_pose_base[0].rot_rad = [3.0, 0.0, -1.5];
+        rec.truth(&truth).unwrap();
         rec.finish().unwrap();
 
         let bytes = std::fs::read(&path).unwrap();
@@ -256,6 +288,10 @@ mod tests {
             if message.channel.topic == "/image_features" {
                 assert_eq!(value["found"], json!([true, false]));
                 assert_eq!(value["points_px"][0][0], 171.75);
+            }
+            if message.channel.topic == "/sim/truth" {
+                assert!((value["max_height_mm"].as_f64().unwrap() - 1.2).abs() < 1e-12);
+                assert_eq!(value["flange_pose_base"][0]["rot_rad"][2], -1.5);
             }
             if message.channel.topic == "/camera/image" {
                 assert_eq!(
@@ -273,7 +309,8 @@ mod tests {
                 "/pose_correction",
                 "/image_features",
                 "/controller_status",
-                "/camera/image"
+                "/camera/image",
+                "/sim/truth"
             ]
         );
         std::fs::remove_dir_all(&dir).unwrap();
