@@ -32,11 +32,30 @@ fn skip(why: &str) {
     eprintln!("skipped: {why}");
 }
 
+/// Consecutive late cycles before the controller faults, in this test only (the shipped
+/// config: 10). Each cycle here waits for its frame to come back through the emulated segment,
+/// whose server shares the two cores with the world's stepping thread; on a virtual machine
+/// whose hypervisor steals CPU (10 to 30% seen in `vmstat`'s `st` on the CI kind while this test
+/// ran) runs of 10 late cycles happen, and the overrun fault, right on a robot PC, would end the
+/// test before the EtherCAT path it checks. That fault is drilled on its own in rt-controller's
+/// `safety_consecutive_overruns_stop_the_arms`.
+const TEST_MAX_CONSECUTIVE_OVERRUNS: u32 = 200;
+
 /// `config/sim.toml` with the EtherCAT backend on the master's veth end, in a temp file.
 fn ethercat_config(prefix: &str) -> std::path::PathBuf {
     let sim = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml"))
         .expect("config/sim.toml");
-    let text = sim.replace("backend = \"sim\"", "backend = \"ethercat\"")
+    let overruns = "max_consecutive_overruns = 10";
+    assert!(
+        sim.contains(overruns),
+        "config/sim.toml has no `{overruns}`"
+    );
+    let text = sim
+        .replace("backend = \"sim\"", "backend = \"ethercat\"")
+        .replace(
+            overruns,
+            &format!("max_consecutive_overruns = {TEST_MAX_CONSECUTIVE_OVERRUNS}"),
+        )
         + &format!("\n[hal.ethercat]\ninterface = \"{MASTER_IF}\"\n");
     let path = std::env::temp_dir().join(format!("{prefix}-ethercat.toml"));
     std::fs::write(&path, text).expect("write the test config");
@@ -127,7 +146,9 @@ fn over_ethercat_the_controller_servos_a_killed_one_leaves_the_arms_stopped_and_
                 d[0].abs() < 0.1e-3 && d[1].abs() < 0.1e-3
             })
         })),
-        "the arms did not reach their goals over EtherCAT"
+        "the arms did not reach their goals over EtherCAT (controller {:?}, status {:?})",
+        seat.mode(),
+        seat.status
     );
 
     // The master dies: no more frames. The slaves' SM watchdog and the drives' own stop them.
