@@ -1,5 +1,6 @@
-//! What `vservo bench servo` reports beside the pose criterion: the fabric's slip under the pads
-//! and the final image's distance from the target image, checked on one oracle episode.
+//! What `vservo bench servo` reports beside the pose criterion: the fabric's slip under the pads,
+//! the same criterion against the fabric-consistent pose, and the final image's distance from
+//! the target image, checked on one oracle episode.
 
 mod common;
 
@@ -30,6 +31,13 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
         "{e}"
     );
     assert_eq!(m["slipped_in_perturbation"].as_u64(), Some(1), "{m}");
+    // On the target pose, so the pose criterion is met; the fabric lies a slip away from where
+    // the target image has it, so the fabric criterion is not.
+    assert_eq!(e["converged"], true, "{e}");
+    assert_eq!(e["fabric_converged"], false, "{e}");
+    assert!(e["fabric_time_to_converge_s"].is_null(), "{e}");
+    assert_eq!(m["success_rate"], 1.0, "{m}");
+    assert_eq!(m["fabric_success_rate"], 0.0, "{m}");
     for arm in 0..2 {
         // The oracle ends on the target pose (micrometres), so the distance from there to the
         // fabric-consistent pose is the slip's shift of that pose.

@@ -209,6 +209,11 @@ struct Episode {
     trajectory_fnv: String,
     converged: bool,
     time_to_converge_s: Option<f64>,
+    /// The same criterion with each arm's pose judged against its fabric-consistent pose (see
+    /// `slip_shift_mm`) instead of its target pose: the fabric back where the target image has
+    /// it and flat, the paper's task. Without a slip the two criteria are the same.
+    fabric_converged: bool,
+    fabric_time_to_converge_s: Option<f64>,
     /// Per arm: translation error in x-y (mm) and rz error (deg) at the end of the window.
     final_error_mm: [f64; 2],
     final_error_deg: [f64; 2],
@@ -261,6 +266,11 @@ struct Median {
 struct MethodReport {
     success_rate: f64,
     success_ci95: [f64; 2],
+    /// The rate of `fabric_converged` episodes, and its 95% interval: how often the method put
+    /// the fabric back as the target image shows it and flat, whether or not the pad had to end
+    /// off its target pose to do so.
+    fabric_success_rate: f64,
+    fabric_success_ci95: [f64; 2],
     final_error_mm: Quantiles,
     final_error_deg: Quantiles,
     max_height_mm: Quantiles,
@@ -734,6 +744,8 @@ fn episode(
     let check_every = 10;
     let mut within_since: Option<u64> = None;
     let mut converged_at = None;
+    let mut fabric_within_since: Option<u64> = None;
+    let mut fabric_converged_at = None;
     let mut k = 0;
     let mut digest = perception::model::Fnv::new();
     let mut record_at = RECORD_AT_S.iter().peekable();
@@ -759,18 +771,30 @@ fn episode(
             bail!("episode {seed}: inference failed: {e}");
         }
         let world = r.cell.cell.bus().world();
-        let (mm, deg) = errors(world, &target);
-        let ok = mm.iter().all(|v| *v <= TOL_MM)
-            && deg.iter().all(|v| *v <= TOL_DEG)
-            && world.contact().max_height_m() * 1e3 < TOL_HEIGHT_MM;
-        within_since = if ok { within_since.or(Some(k)) } else { None };
+        let flat = world.contact().max_height_m() * 1e3 < TOL_HEIGHT_MM;
+        let within = |(mm, deg): ([f64; 2], [f64; 2])| {
+            flat && mm.iter().all(|v| *v <= TOL_MM) && deg.iter().all(|v| *v <= TOL_DEG)
+        };
         // Servoing goes on to the end of the window: the final error is the error there.
-        if converged_at.is_none()
-            && let Some(s) = within_since
-            && (k - s) as f64 * period_s >= HOLD_S
-        {
-            converged_at = Some(s as f64 * period_s);
-        }
+        let hold = |ok: bool, since: &mut Option<u64>, at: &mut Option<f64>| {
+            *since = if ok { since.or(Some(k)) } else { None };
+            if at.is_none()
+                && let Some(s) = *since
+                && (k - s) as f64 * period_s >= HOLD_S
+            {
+                *at = Some(s as f64 * period_s);
+            }
+        };
+        hold(
+            within(errors(world, &target)),
+            &mut within_since,
+            &mut converged_at,
+        );
+        hold(
+            within(slip_shift(&at_target, &pads_and_slips(world)).1),
+            &mut fabric_within_since,
+            &mut fabric_converged_at,
+        );
     }
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
@@ -800,6 +824,8 @@ fn episode(
         trajectory_fnv: format!("{:016x}", digest.finish()),
         converged: converged_at.is_some(),
         time_to_converge_s: converged_at,
+        fabric_converged: fabric_converged_at.is_some(),
+        fabric_time_to_converge_s: fabric_converged_at,
         final_error_mm: final_mm,
         final_error_deg: final_deg,
         max_height_mm: world.contact().max_height_m() * 1e3,
@@ -906,6 +932,7 @@ fn wilson(k: usize, n: usize) -> [f64; 2] {
 fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
     let n = episodes.len();
     let k = episodes.iter().filter(|e| e.converged).count();
+    let k_fabric = episodes.iter().filter(|e| e.fabric_converged).count();
     let mm = episodes.iter().flat_map(|e| e.final_error_mm).collect();
     let deg = episodes.iter().flat_map(|e| e.final_error_deg).collect();
     let height = episodes.iter().map(|e| e.max_height_mm).collect();
@@ -939,6 +966,8 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         network,
         success_rate: k as f64 / n.max(1) as f64,
         success_ci95: wilson(k, n),
+        fabric_success_rate: k_fabric as f64 / n.max(1) as f64,
+        fabric_success_ci95: wilson(k_fabric, n),
         final_error_mm: quantiles(mm),
         final_error_deg: quantiles(deg),
         max_height_mm: quantiles(height),
@@ -1196,6 +1225,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.fabric_error_mm.p95,
             m.fabric_error_deg.median,
             m.fabric_error_deg.p95,
+        );
+    }
+    for (name, m) in &report.methods {
+        let n = m.episodes.len();
+        let both = m
+            .episodes
+            .iter()
+            .filter(|e| e.converged && e.fabric_converged)
+            .count();
+        println!(
+            "{name}: the fabric put back where the target image has it and flat (the same criterion against each arm's fabric-consistent pose, the paper's task) in {} of {n} episodes: {:.2} [{:.2}, {:.2}]; {} met the pose criterion only, {} the fabric criterion only",
+            m.episodes.iter().filter(|e| e.fabric_converged).count(),
+            m.fabric_success_rate,
+            m.fabric_success_ci95[0],
+            m.fabric_success_ci95[1],
+            m.episodes.iter().filter(|e| e.converged).count() - both,
+            m.episodes.iter().filter(|e| e.fabric_converged).count() - both,
         );
     }
     for (name, m) in &report.methods {
