@@ -1228,20 +1228,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     for (name, m) in &report.methods {
-        let n = m.episodes.len();
-        let both = m
-            .episodes
-            .iter()
-            .filter(|e| e.converged && e.fabric_converged)
-            .count();
+        let count = |f: fn(&Episode) -> bool| m.episodes.iter().filter(|e| f(e)).count();
+        let fabric = count(|e| e.fabric_converged);
+        let both = count(|e| e.converged && e.fabric_converged);
         println!(
-            "{name}: the fabric put back where the target image has it and flat (the same criterion against each arm's fabric-consistent pose, the paper's task) in {} of {n} episodes: {:.2} [{:.2}, {:.2}]; {} met the pose criterion only, {} the fabric criterion only",
-            m.episodes.iter().filter(|e| e.fabric_converged).count(),
+            "{name}: the fabric put back where the target image has it and flat (the same criterion against each arm's fabric-consistent pose, the paper's task) in {fabric} of {} episodes: {:.2} [{:.2}, {:.2}]; {} met the pose criterion only, {} the fabric criterion only",
+            m.episodes.len(),
             m.fabric_success_rate,
             m.fabric_success_ci95[0],
             m.fabric_success_ci95[1],
-            m.episodes.iter().filter(|e| e.converged).count() - both,
-            m.episodes.iter().filter(|e| e.fabric_converged).count() - both,
+            count(|e| e.converged) - both,
+            fabric - both,
         );
     }
     for (name, m) in &report.methods {
