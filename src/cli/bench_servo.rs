@@ -726,8 +726,9 @@ fn episode(
     let world = r.cell.cell.bus().world();
     let (initial_mm, initial_deg) = errors(world, &target);
     let initial_height_mm = world.contact().max_height_m() * 1e3;
-    let initial_offset = offsets(&at_target, &pads_and_slips(world));
-    let start_slip = slip_shift(&at_target, &pads_and_slips(world)).0;
+    let at_start = pads_and_slips(world);
+    let initial_offset = offsets(&at_target, &at_start);
+    let start_slip = slip_shift(&at_target, &at_start).0;
 
     // Servo.
     r.hook.perceive = true;
@@ -798,8 +799,9 @@ fn episode(
     }
     let world = r.cell.cell.bus().world();
     let (final_mm, final_deg) = errors(world, &target);
-    let final_offset = offsets(&at_target, &pads_and_slips(world));
-    let (slip_shift, fabric_error) = slip_shift(&at_target, &pads_and_slips(world));
+    let at_end = pads_and_slips(world);
+    let final_offset = offsets(&at_target, &at_end);
+    let (slip_shift, fabric_error) = slip_shift(&at_target, &at_end);
     inference_ns.append(&mut r.hook.inference_ns);
     let settled = settled_error(&r.hook.signed_err, r.hook.next_frame_ns, SETTLED_S);
     let mean = |sum: &[f64; 3], k: usize| (sum[2] > 0.0).then(|| sum[k] / sum[2]);
