@@ -1,6 +1,6 @@
 //! What `vservo bench servo` reports beside the pose criterion: the fabric's slip under the pads,
-//! the same criterion against the fabric-consistent pose, and the final image's distance from
-//! the target image, checked on one oracle episode.
+//! the same criterion against the fabric-consistent pose, the final image's distance from the
+//! target image, and the perturbation drawn again when its move slipped, checked on one episode.
 
 mod common;
 
@@ -10,9 +10,18 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("r.json");
     // Episode seed 7 000 021 (random scenario): pad A is turned 3.7 deg on the way out, past the
-    // torque its patch holds, and the patch slips about 1 deg.
+    // torque its patch holds, and the patch slips about 1 deg. Kept, not drawn again.
     let v = common::bench_servo(
-        &["--episodes", "1", "--methods", "oracle", "--seed", "7"],
+        &[
+            "--episodes",
+            "1",
+            "--methods",
+            "oracle",
+            "--seed",
+            "7",
+            "--slipped-perturbation",
+            "keep",
+        ],
         &out,
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -31,6 +40,8 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
         "{e}"
     );
     assert_eq!(m["slipped_in_perturbation"].as_u64(), Some(1), "{m}");
+    assert_eq!(e["perturbation_draw"], 0, "{e}");
+    assert_eq!(m["perturbations_redrawn"], 0, "{m}");
     // On the target pose, so the pose criterion is met; the fabric lies a slip away from where
     // the target image has it, so the fabric criterion is not.
     assert_eq!(e["converged"], true, "{e}");
@@ -73,6 +84,63 @@ fn the_oracle_sits_on_the_target_so_its_fabric_error_is_the_slip() {
         slipped == 1,
         "{m}"
     );
+}
+
+/// By default a perturbation move that slipped the fabric beyond the tolerance is drawn again:
+/// the same episode as above servos from a later draw that the grip held, the same draw for
+/// every method, and both criteria are met.
+#[test]
+fn a_perturbation_that_slipped_is_drawn_again() {
+    let dir = std::env::temp_dir().join(format!("vservo_redraw_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("r.json");
+    let v = common::bench_servo(
+        &["--episodes", "1", "--methods", "cnn,oracle", "--seed", "7"],
+        &out,
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(v["slipped_perturbation"], "redraw", "{v}");
+    let oracle = &v["methods"]["oracle"];
+    let e = &oracle["episodes"][0];
+    let f = |k: &str, i: usize, j: Option<usize>| {
+        let x = match j {
+            Some(j) => &e[k][i][j],
+            None => &e[k][i],
+        };
+        x.as_f64().unwrap_or_else(|| panic!("{k}[{i}] in {e}"))
+    };
+    assert!(e["perturbation_draw"].as_u64().unwrap() >= 1, "{e}");
+    assert_eq!(oracle["perturbations_redrawn"], 1, "{oracle}");
+    assert_eq!(oracle["slipped_in_perturbation"], 0, "{oracle}");
+    for arm in 0..2 {
+        assert!(f("start_slip_shift_mm", arm, None) <= 0.5, "{e}");
+        assert!(f("start_slip_shift_deg", arm, None) <= 0.5, "{e}");
+        // The pads start where the redrawn move put them, less what the PBVS move left and the
+        // slip under the tolerance: the move's length and twist (the offset is in the target
+        // pad's frame, the move in the cell's, so only the length is compared).
+        let (ox, oy, orz) = (
+            f("initial_offset", arm, Some(0)),
+            f("initial_offset", arm, Some(1)),
+            f("initial_offset", arm, Some(2)),
+        );
+        let (px, py, prz) = (
+            f("perturbation", arm, Some(0)),
+            f("perturbation", arm, Some(1)),
+            f("perturbation", arm, Some(2)),
+        );
+        assert!(px.hypot(py) > 1.0, "arm {arm}: a move to check in {e}");
+        assert!(
+            (ox.hypot(oy) - px.hypot(py)).abs() < 0.1 && (orz - prz).abs() < 0.1,
+            "arm {arm}: offset ({ox}, {oy}, {orz}), move ({px}, {py}, {prz}) in {e}"
+        );
+    }
+    assert_eq!(e["converged"], true, "{e}");
+    assert_eq!(e["fabric_converged"], true, "{e}");
+    // The perturbation runs before the method does: the cnn servoed from the same draw.
+    let c = &v["methods"]["cnn"]["episodes"][0];
+    assert_eq!(c["perturbation_draw"], e["perturbation_draw"]);
+    assert_eq!(c["perturbation"], e["perturbation"]);
+    assert_eq!(c["initial_offset"], e["initial_offset"]);
 }
 
 /// `--record` writes the closed loop's own states as a training set: the flat target capture,

@@ -16,7 +16,9 @@
 //! - `no_ft`: the model trained without force/torque input (the paper's Fig. 10 ablation).
 //!
 //! An episode: arm, capture the target on the flat cloth at the reference pose, perturb with a
-//! PBVS move inside the task space (scenario), hold, then servo. It succeeds when both arms are
+//! PBVS move inside the task space (scenario), hold, then servo. A move that slipped the fabric
+//! under a pad beyond the tolerance is drawn again from the start of the episode by default
+//! ([`SlippedPerturbation`]; the report counts those). It succeeds when both arms are
 //! within 0.5 mm and 0.5 deg of the target and the cloth's highest point is under 1 mm, held
 //! for 0.5 s, within 7 s of simulated time.
 //!
@@ -87,6 +89,32 @@ pub enum Scenario {
     DiagonalWrinkle,
 }
 
+/// What an episode does when its perturbation move slipped the fabric under a pad beyond the
+/// tolerance (the fabric-consistent pose of an arm over [`TOL_MM`] or [`TOL_DEG`] from its
+/// target when the servo would start).
+///
+/// Such a move is a different task from the one the benchmark poses: the fabric no longer
+/// lies on the pads as it did when the target image was taken, so no pad pose gives both the
+/// target image and the target pose, and a method that sees only the fabric (the paper's pads
+/// are masked out of the image) cannot meet the pose criterion. The paper assumes that the
+/// first wrinkle can be flattened by the pads ("it is assumed that the flattening of the fabric
+/// part from the first given wrinkle is always controllable", section III-C), and an
+/// experimenter whose manual perturbation tore the fabric off a pad would do it again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SlippedPerturbation {
+    /// Start the episode again (same world seed) with the next draw of its perturbation stream,
+    /// at most [`MAX_PERTURBATION_DRAWS`] draws; the report counts the episodes redrawn.
+    Redraw,
+    /// Servo from the slipped start anyway; the pose criterion cannot be met there by a method
+    /// that restores the fabric (the protocol before this option, kept for comparison).
+    Keep,
+}
+
+/// Draws of one episode's perturbation under [`SlippedPerturbation::Redraw`]; when all of them
+/// slip, the episode servos from the last one (and counts in `slipped_in_perturbation`).
+pub const MAX_PERTURBATION_DRAWS: u32 = 8;
+
 #[derive(Debug, ClapArgs)]
 pub struct Args {
     #[arg(long, default_value_t = 100)]
@@ -95,6 +123,10 @@ pub struct Args {
     pub seed: u64,
     #[arg(long, value_enum, default_value_t = Scenario::Random)]
     pub scenario: Scenario,
+    /// What to do with a perturbation move that slipped the fabric under a pad beyond the
+    /// tolerance before the servo started: draw it again, or servo from it anyway.
+    #[arg(long, value_enum, default_value_t = SlippedPerturbation::Redraw)]
+    pub slipped_perturbation: SlippedPerturbation,
     /// Methods to run (default: all three).
     #[arg(long, value_delimiter = ',', default_values_t = ["cnn".to_string(), "oracle".to_string(), "no_ft".to_string()])]
     pub methods: Vec<String>,
@@ -194,6 +226,11 @@ type EpisodeRun = (Episode, Vec<u64>);
 #[derive(Debug, Clone, Serialize)]
 struct Episode {
     seed: u64,
+    /// The perturbation move servoed from, per arm in the cell frame: `[dx mm, dy mm, drz deg]`,
+    /// and its draw of the episode's stream (0 = the first; more when earlier draws slipped, see
+    /// [`SlippedPerturbation`]). The same for every method: it runs before the method does.
+    perturbation: [[f64; 3]; 2],
+    perturbation_draw: u32,
     /// After the perturbation, at the servo start.
     initial_error_mm: [f64; 2],
     initial_error_deg: [f64; 2],
@@ -293,6 +330,9 @@ struct MethodReport {
     /// the method does). `1 - slipped_in_perturbation / episodes` bounds the success rate of any
     /// method that restores the fabric.
     slipped_in_perturbation: usize,
+    /// Episodes whose first perturbation draw slipped beyond the tolerance and was drawn again
+    /// (`--slipped-perturbation redraw`; 0 under `keep`).
+    perturbations_redrawn: usize,
     /// Success over the other episodes, and its 95% interval.
     success_rate_without_slip: Option<f64>,
     success_ci95_without_slip: [f64; 2],
@@ -307,6 +347,7 @@ struct Report {
     episodes: usize,
     seed: u64,
     scenario: Scenario,
+    slipped_perturbation: SlippedPerturbation,
     latency_ms: f64,
     /// The controller configuration's source and its `gains.cnn_target`.
     config: String,
@@ -458,10 +499,17 @@ fn unit(state: &mut u64) -> f64 {
     (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
 }
 
-/// The perturbation of each arm in the cell frame: (dx mm, dy mm, drz deg).
+/// The perturbation of each arm in the cell frame: (dx mm, dy mm, drz deg); the episode's first
+/// draw ([`perturbation_draw`] 0).
 pub fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
+    perturbation_draw(scenario, seed, 0)
+}
+
+/// Draw `draw` of the episode's seeded perturbation stream: draw 0 is [`perturbation`], each
+/// later one the next values of the same stream.
+pub fn perturbation_draw(scenario: Scenario, seed: u64, draw: u32) -> [[f64; 3]; 2] {
     let mut s = seed ^ 0x005e_ed0f_5e12;
-    match scenario {
+    let mut next = || match scenario {
         Scenario::Random => {
             core::array::from_fn(|_| [4.0 * unit(&mut s), 4.0 * unit(&mut s), 4.0 * unit(&mut s)])
         }
@@ -474,7 +522,12 @@ pub fn perturbation(scenario: Scenario, seed: u64) -> [[f64; 3]; 2] {
             let shear = 2.5 + unit(&mut s).abs();
             [[push, shear, 2.0], [-push, -shear, -2.0]]
         }
+    };
+    let mut moves = next();
+    for _ in 0..draw {
+        moves = next();
     }
+    moves
 }
 
 /// The goals of a perturbation: `moves` are pad moves on the table (cell frame: dx mm, dy mm,
@@ -566,6 +619,11 @@ fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
 /// Per arm, a distance in mm and one in deg.
 type PerArmMmDeg = ([f64; NUM_ARMS], [f64; NUM_ARMS]);
 
+/// Whether some arm's distance is beyond the tolerance ([`TOL_MM`], [`TOL_DEG`]).
+fn beyond_tolerance((mm, deg): &PerArmMmDeg) -> bool {
+    mm.iter().any(|v| *v > TOL_MM) || deg.iter().any(|v| *v > TOL_DEG)
+}
+
 /// Per arm, from the pads and slips at the target and now: how far the slip moved the pad pose
 /// that puts the fabric back where the target's lay (its distance from the target pose, mm and
 /// deg), and the present pad's distance from that fabric-consistent pose.
@@ -624,15 +682,27 @@ fn offsets(
     core::array::from_fn(|i| planar_offset(&at_target[i].0, &now[i].0))
 }
 
-fn episode(
+/// The runner of one episode's closed loop.
+type EpisodeRunner = Runner<SimClock, Cell, NoMessages, Loop>;
+
+/// An episode's loop, armed, with the target captured on the flat cloth at the reference pose.
+struct Armed {
+    r: EpisodeRunner,
+    target: [Pose; NUM_ARMS],
+    at_target: [(Planar, Planar); NUM_ARMS],
+    /// `--record`'s store and its captures so far (the target's).
+    stored: Option<StoredImage>,
+    captures: Vec<Capture>,
+}
+
+/// Builds the world of episode `seed`, arms the controller, lets the cloth settle and captures
+/// the target: the part of an episode before its perturbation.
+fn arm_and_capture(
     config: &Config,
-    scenario: Scenario,
     seed: u64,
     perceiver: Perceiver,
-    inference_ns: &mut Vec<u64>,
     record: bool,
-    frames: bool,
-) -> anyhow::Result<Episode> {
+) -> anyhow::Result<Armed> {
     let params = config.params();
     let world = World::new(WorldConfig {
         period_ns: params.period_ns,
@@ -699,9 +769,24 @@ fn episode(
     if let Perceiver::Model(m) = &mut r.hook.perceiver {
         m.set_target_with_forces(&Frame::new(640, 480, &r.hook.target_frame), &r.hook.wrench)?;
     }
+    Ok(Armed {
+        r,
+        target,
+        at_target,
+        stored,
+        captures,
+    })
+}
 
-    // Perturb with PBVS.
-    let goal = perturbed_goals(&target, &perturbation(scenario, seed));
+/// Moves the pads by `moves` (cell frame: dx mm, dy mm, drz deg) with PBVS, until both arms
+/// settle or [`PERTURB_S`], then stops and holds 0.3 s.
+fn perturb(
+    r: &mut EpisodeRunner,
+    target: &[Pose; NUM_ARMS],
+    moves: &[[f64; 3]; NUM_ARMS],
+    seed: u64,
+) -> anyhow::Result<()> {
+    let goal = perturbed_goals(target, moves);
     let reply = r
         .controller
         .handle_command(&command(CommandKind::Servo, ServoLaw::Pbvs, goal));
@@ -716,19 +801,65 @@ fn episode(
     while t < (PERTURB_S * 1e3) as u64
         && !(0..NUM_ARMS).all(|a| r.controller.laws().pbvs.settled(a))
     {
-        run_cycles(&mut r, 100);
+        run_cycles(r, 100);
         t += 100;
     }
-    r.controller
-        .handle_command(&command(CommandKind::Stop, ServoLaw::Cnn, zero));
-    run_cycles(&mut r, 300);
+    r.controller.handle_command(&command(
+        CommandKind::Stop,
+        ServoLaw::Cnn,
+        [Pose::default(); NUM_ARMS],
+    ));
+    run_cycles(r, 300);
+    Ok(())
+}
 
+/// Episode `seed` of the benchmark `args` asks for, `perceiver` closing the loop; `record`:
+/// keep the `--record` captures.
+fn episode(
+    config: &Config,
+    args: &Args,
+    seed: u64,
+    perceiver: Perceiver,
+    inference_ns: &mut Vec<u64>,
+    record: bool,
+) -> anyhow::Result<Episode> {
+    let params = config.params();
+    let zero = [Pose::default(); NUM_ARMS];
+    let mut perceiver = Some(perceiver);
+    let mut draw = 0;
+    // Arm, capture the target, perturb; again from the start with the next draw while the move
+    // slipped the fabric beyond the tolerance and the policy says so.
+    let (armed, moves, at_start, start_slip) = loop {
+        let mut armed = arm_and_capture(
+            config,
+            seed,
+            perceiver.take().context("the episode's perceiver")?,
+            record,
+        )?;
+        let moves = perturbation_draw(args.scenario, seed, draw);
+        perturb(&mut armed.r, &armed.target, &moves, seed)?;
+        let at_start = pads_and_slips(armed.r.cell.cell.bus().world());
+        let start_slip = slip_shift(&armed.at_target, &at_start).0;
+        if args.slipped_perturbation == SlippedPerturbation::Keep
+            || !beyond_tolerance(&start_slip)
+            || draw + 1 == MAX_PERTURBATION_DRAWS
+        {
+            break (armed, moves, at_start, start_slip);
+        }
+        perceiver = Some(armed.r.hook.perceiver);
+        draw += 1;
+    };
+    let Armed {
+        mut r,
+        target,
+        at_target,
+        stored,
+        mut captures,
+    } = armed;
     let world = r.cell.cell.bus().world();
     let (initial_mm, initial_deg) = errors(world, &target);
     let initial_height_mm = world.contact().max_height_m() * 1e3;
-    let at_start = pads_and_slips(world);
     let initial_offset = offsets(&at_target, &at_start);
-    let start_slip = slip_shift(&at_target, &at_start).0;
 
     // Servo.
     r.hook.perceive = true;
@@ -818,6 +949,8 @@ fn episode(
     Ok(Episode {
         network,
         seed,
+        perturbation: moves,
+        perturbation_draw: draw,
         initial_error_mm: initial_mm,
         initial_error_deg: initial_deg,
         initial_max_height_mm: initial_height_mm,
@@ -843,7 +976,7 @@ fn episode(
             last.iter().sum::<f64>() / last.len().max(1) as f64
         },
         ssd: std::mem::take(&mut r.hook.ssd),
-        frames: (frames && !r.hook.truth.is_empty())
+        frames: (args.frames && !r.hook.truth.is_empty())
             .then(|| frame_rows(&r.hook.signed_err, &r.hook.truth, first_frame_ns)),
         captures,
     })
@@ -945,14 +1078,11 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
     let inference_ms = (!inference_ns.is_empty())
         .then(|| quantiles(inference_ns.iter().map(|v| *v as f64 / 1e6).collect()));
     let network = NetworkError::median(&episodes.iter().map(|e| e.network).collect::<Vec<_>>());
-    let beyond = |mm: &[f64; 2], deg: &[f64; 2]| {
-        mm.iter().any(|v| *v > TOL_MM) || deg.iter().any(|v| *v > TOL_DEG)
-    };
-    let slipped = |e: &Episode| beyond(&e.slip_shift_mm, &e.slip_shift_deg);
+    let slipped = |e: &Episode| beyond_tolerance(&(e.slip_shift_mm, e.slip_shift_deg));
     let n_slip = episodes.iter().filter(|e| slipped(e)).count();
     let n_slip_start = episodes
         .iter()
-        .filter(|e| beyond(&e.start_slip_shift_mm, &e.start_slip_shift_deg))
+        .filter(|e| beyond_tolerance(&(e.start_slip_shift_mm, e.start_slip_shift_deg)))
         .count();
     let k_rest = episodes
         .iter()
@@ -963,6 +1093,7 @@ fn summarise(episodes: Vec<Episode>, inference_ns: Vec<u64>) -> MethodReport {
         fabric_error_deg: quantiles(episodes.iter().flat_map(|e| e.fabric_error_deg).collect()),
         slipped_beyond_tolerance: n_slip,
         slipped_in_perturbation: n_slip_start,
+        perturbations_redrawn: episodes.iter().filter(|e| e.perturbation_draw > 0).count(),
         success_rate_without_slip: (n > n_slip).then(|| k_rest as f64 / (n - n_slip) as f64),
         success_ci95_without_slip: wilson(k_rest, n - n_slip),
         network,
@@ -1035,6 +1166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         episodes: args.episodes,
         seed: args.seed,
         scenario: args.scenario,
+        slipped_perturbation: args.slipped_perturbation,
         latency_ms: LATENCY_NS as f64 / 1e6,
         config: args
             .config
@@ -1092,15 +1224,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                             };
                             let mut ns = Vec::new();
                             let record = args.record.is_some() && dir.is_some();
-                            let e = episode(
-                                &config,
-                                args.scenario,
-                                seed,
-                                perceiver,
-                                &mut ns,
-                                record,
-                                args.frames,
-                            )?;
+                            let e = episode(&config, &args, seed, perceiver, &mut ns, record)?;
                             Ok((e, ns))
                         };
                         match run() {
@@ -1229,6 +1353,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.fabric_error_deg.p95,
         );
     }
+    if let Some(m) = report.methods.values().next() {
+        // The perturbation runs before the method: its draws are the same for every method.
+        let n = m.episodes.len();
+        let line = match args.slipped_perturbation {
+            SlippedPerturbation::Redraw => format!(
+                "in {} of {n} episodes the first move slipped the fabric under a pad beyond the tolerance and was drawn again (--slipped-perturbation redraw): {} draws in all, {} episodes still slipped after {MAX_PERTURBATION_DRAWS}",
+                m.perturbations_redrawn,
+                m.episodes
+                    .iter()
+                    .map(|e| e.perturbation_draw as usize + 1)
+                    .sum::<usize>(),
+                m.slipped_in_perturbation,
+            ),
+            SlippedPerturbation::Keep => format!(
+                "in {} of {n} episodes the move slipped the fabric under a pad beyond the tolerance and the servo started from there (--slipped-perturbation keep)",
+                m.slipped_in_perturbation,
+            ),
+        };
+        println!("perturbation: {line}");
+    }
     for (name, m) in &report.methods {
         let count = |f: fn(&Episode) -> bool| m.episodes.iter().filter(|e| f(e)).count();
         let fabric = count(|e| e.fabric_converged);
@@ -1264,6 +1408,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn perturbation_draws_continue_the_episodes_stream() {
+        for scenario in [
+            Scenario::Random,
+            Scenario::VerticalWrinkle,
+            Scenario::DiagonalWrinkle,
+        ] {
+            // Draw 0 is the episode's perturbation as it always was; later draws differ from it
+            // and from each other, and are the same every time.
+            assert_eq!(perturbation_draw(scenario, 7, 0), perturbation(scenario, 7));
+            let draws: Vec<_> = (0..4).map(|d| perturbation_draw(scenario, 7, d)).collect();
+            for (i, a) in draws.iter().enumerate() {
+                assert_eq!(*a, perturbation_draw(scenario, 7, i as u32));
+                for b in &draws[i + 1..] {
+                    assert_ne!(a, b, "{scenario:?}");
+                }
+            }
+        }
+        // Inside the random scenario's box: 4 mm, 4 mm, 4 deg per arm.
+        for d in 0..MAX_PERTURBATION_DRAWS {
+            for arm in perturbation_draw(Scenario::Random, 1_000_084, d) {
+                assert!(arm.iter().all(|v| v.abs() < 4.0), "{arm:?}");
+            }
+        }
+    }
 
     #[test]
     fn the_fabric_consistent_pose_undoes_the_slip() {
