@@ -819,23 +819,17 @@ fn episode(
     config: &Config,
     args: &Args,
     seed: u64,
-    perceiver: Perceiver,
+    mut perceiver: Perceiver,
     inference_ns: &mut Vec<u64>,
     record: bool,
 ) -> anyhow::Result<Episode> {
     let params = config.params();
     let zero = [Pose::default(); NUM_ARMS];
-    let mut perceiver = Some(perceiver);
     let mut draw = 0;
     // Arm, capture the target, perturb; again from the start with the next draw while the move
     // slipped the fabric beyond the tolerance and the policy says so.
     let (armed, moves, at_start, start_slip) = loop {
-        let mut armed = arm_and_capture(
-            config,
-            seed,
-            perceiver.take().context("the episode's perceiver")?,
-            record,
-        )?;
+        let mut armed = arm_and_capture(config, seed, perceiver, record)?;
         let moves = perturbation_draw(args.scenario, seed, draw);
         perturb(&mut armed.r, &armed.target, &moves, seed)?;
         let at_start = pads_and_slips(armed.r.cell.cell.bus().world());
@@ -846,7 +840,8 @@ fn episode(
         {
             break (armed, moves, at_start, start_slip);
         }
-        perceiver = Some(armed.r.hook.perceiver);
+        // The next draw's loop gets the same perceiver back (its target is set again there).
+        perceiver = armed.r.hook.perceiver;
         draw += 1;
     };
     let Armed {
