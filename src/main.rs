@@ -1,9 +1,10 @@
 //! `vservo`: the launcher of the vservo visual-servoing stack.
 //!
-//! Each subcommand lives in its own module under `src/cli/`.
+//! Argument parsing and wiring only: each subcommand lives in its own module under `src/cli/`,
+//! and what a subcommand computes lives in the library crates (`vservo-eval` for the servo
+//! benchmark and the demo's report).
 
 mod cli;
-mod report;
 
 use clap::{Parser, Subcommand};
 

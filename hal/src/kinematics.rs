@@ -2,7 +2,7 @@
 //! limits, and a damped-least-squares inverse kinematics for start-up.
 //!
 //! # Geometry
-//! The community URDF of the VS-068 (unofficial; DESIGN.md section 6) with its zero
+//! The community URDF of the VS-068 (unofficial; docs/design.md section 6) with its zero
 //! configuration "candle": every link vertical, flange pointing up. In the arm's base frame
 //! (z up, x forward at J1 = 0):
 //!
@@ -96,7 +96,7 @@ pub struct JointLimits {
 }
 
 impl JointLimits {
-    /// The VS-068 limits. Positions from DESIGN.md section 6 (community URDF); velocity and
+    /// The VS-068 limits. Positions from docs/design.md section 6 (community URDF); velocity and
     /// acceleration limits are conservative assumptions of this project (about 60 % of
     /// catalogue speeds of the class), not vendor data.
     pub const VS068: Self = Self {
@@ -393,22 +393,27 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 }
 
 /// Component-wise `to - from` as `[dx, dy, dz, drx, dry, drz]` with each angle difference
-/// wrapped into (-pi, pi], so that poses on either side of the ±pi wrap compare correctly.
+/// wrapped into (-pi, pi], so that poses on either side of the ±pi wrap compare correctly: the
+/// one pose difference of the project (the controller's laws, the simulator's labels and the
+/// benchmark's errors all take it).
 ///
 /// This is the difference of the pose *coordinates* the paper servoes (its `r* - r`), not a
 /// rotation vector; near the reference orientation (rx = ±pi, ry = 0) small `drz` is a small
 /// rotation about the base z axis.
-pub fn pose_delta(from: &Pose, to: &Pose) -> [f64; POSE_DIM] {
-    let a = from.to_array();
-    let b = to.to_array();
+pub fn coord_delta(from: &[f64; POSE_DIM], to: &[f64; POSE_DIM]) -> [f64; POSE_DIM] {
     let mut d = [0.0; POSE_DIM];
     for i in 0..POSE_DIM {
-        d[i] = b[i] - a[i];
+        d[i] = to[i] - from[i];
         if i >= 3 {
             d[i] = wrap_angle(d[i]);
         }
     }
     d
+}
+
+/// [`coord_delta`] of two [`Pose`]s.
+pub fn pose_delta(from: &Pose, to: &Pose) -> [f64; POSE_DIM] {
+    coord_delta(&from.to_array(), &to.to_array())
 }
 
 /// Reference flange poses of the cell, each in its own arm's base frame.

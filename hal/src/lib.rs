@@ -27,6 +27,7 @@
 //!   over iceoryx2.
 //!
 //! # Modules
+//! - [`alloc_count`]: the counting allocator of the no-allocation tests.
 //! - [`kinematics`]: VS-068 forward kinematics, geometric Jacobian, limits, IK, reference poses.
 //! - [`cia402`]: sans-I/O CiA 402 power state machine, master and device side.
 //! - [`cell`]: [`cell::Cell`], the process image over any [`CellBus`], with per-arm views that
@@ -37,6 +38,7 @@
 //!   SOEM master, [`ethercat::master::EthercatBus`].
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
+pub mod alloc_count;
 pub mod can;
 pub mod cell;
 pub mod cia402;

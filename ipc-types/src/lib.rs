@@ -30,6 +30,7 @@
 extern crate std;
 
 pub mod bus;
+pub mod image;
 pub mod services;
 
 #[cfg(feature = "node")]

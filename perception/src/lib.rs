@@ -7,6 +7,9 @@
 //!   against the contract at start-up, caches the target's pooled features and runs one encoder and one
 //!   head per frame; a non-finite output is returned as invalid, a frame of the wrong size is rejected.
 //! - [`features`]: the IBVS point features, each end effector's disc centroid in the image.
+//! - [`node`]: the perception core, sans I/O: robot states, frames and commands in; corrections,
+//!   features and replies out. The `perception` process and the lockstep benchmark both run it.
+//! - [`target_cache`]: the kept target, so a restarted perception servos to the same target.
 //! - [`cli_infer`]: `perception infer`, one inference from PNG files, printed as JSON.
 //! - `ipc`: the process's iceoryx2 side.
 //!
@@ -33,8 +36,10 @@ pub mod cli_infer;
 pub mod features;
 pub mod ipc;
 pub mod model;
+pub mod node;
 pub mod preprocess;
 pub mod spec;
+pub mod target_cache;
 
 /// Whether this build has the `multithread` feature (tract runs on more than one thread).
 pub const MULTITHREAD: bool = cfg!(feature = "multithread");

@@ -1,14 +1,15 @@
 //! Camera frame -> model input: crop, box downsampling, ROI mask, normalisation.
 //!
-//! This is the same computation as the collector's (`sim_hal::camera::Camera::downsample_square`),
-//! so that the network sees at run time what it saw in training: crop the rectangle
-//! [`PreprocessSpec::crop`] (the centred 480x480 square of a 640x480 frame), box-downsample it with
-//! integer box bounds (output `o` averages source `[o * n / m, (o + 1) * n / m)`, so boxes of 3 or 4
-//! pixels for 480 -> 128) and the rounded mean `(sum + count / 2) / count`, then set the pixels outside
-//! the model-size ROI mask to `mask_fill`. The model input is `(u8 / 255 - mean) / std`. The box bounds
-//! and the lookup table are computed at construction, so a frame costs no allocation.
+//! The reduction is the collector's own ([`ipc_types::image::box_reduce`], which the collector's
+//! `sim_hal::camera::Camera::downsample_square` calls too), so that the network sees at run time
+//! what it saw in training: crop the rectangle [`PreprocessSpec::crop`] (the centred 480x480 square
+//! of a 640x480 frame), box-reduce it with integer box bounds and the rounded mean, then set the
+//! pixels outside the model-size ROI mask to `mask_fill`. The model input is
+//! `(u8 / 255 - mean) / std`. The reduced image's buffer and the lookup table are made at
+//! construction, so a frame costs no allocation.
 
 use crate::spec::{ImageSpec, PreprocessSpec};
+use ipc_types::image::{BoxMode, box_reduce};
 
 /// A frame whose size is neither the camera's nor the model's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -50,26 +51,14 @@ impl<'a> Frame<'a> {
     }
 }
 
-/// Integer box bounds along one axis: output `o` averages source `[o * n / m, (o + 1) * n / m)`.
-fn boxes(src_len: usize, dst_len: usize) -> Vec<(usize, usize)> {
-    (0..dst_len)
-        .map(|o| {
-            (
-                o * src_len / dst_len,
-                ((o + 1) * src_len / dst_len).max(o * src_len / dst_len + 1),
-            )
-        })
-        .collect()
-}
-
 /// Turns frames into normalised model inputs without allocating.
 #[derive(Debug, Clone)]
 pub struct Preprocessor {
     spec: PreprocessSpec,
     /// 1 = used, per model pixel.
     mask: Option<Vec<u8>>,
-    rows: Vec<(usize, usize)>,
-    cols: Vec<(usize, usize)>,
+    /// The reduced camera frame, before the mask and the lookup.
+    reduced: Vec<u8>,
     /// u8 -> normalised value.
     lut: [f32; 256],
 }
@@ -80,7 +69,6 @@ impl Preprocessor {
     /// # Panics
     /// If `mask` is given and its length is not the model's pixel count (the spec check guarantees it).
     pub fn new(spec: &PreprocessSpec, image: &ImageSpec, mask: Option<Vec<u8>>) -> Self {
-        let [_, _, cw, ch] = spec.crop;
         if let Some(m) = &mask {
             assert_eq!(m.len(), spec.output_width * spec.output_height);
         }
@@ -89,8 +77,7 @@ impl Preprocessor {
             *l = ((v as f64 / 255.0 - image.mean) / image.std) as f32;
         }
         Self {
-            rows: boxes(ch, spec.output_height),
-            cols: boxes(cw, spec.output_width),
+            reduced: vec![0; spec.output_width * spec.output_height],
             spec: spec.clone(),
             mask,
             lut,
@@ -146,21 +133,22 @@ impl Preprocessor {
         if (frame.width, frame.height) != (self.spec.source_width, self.spec.source_height) {
             return Err(self.size_error(frame));
         }
-        let [cx, cy, _, _] = self.spec.crop;
-        for (oy, &(y0, y1)) in self.rows.iter().enumerate() {
-            for (ox, &(x0, x1)) in self.cols.iter().enumerate() {
-                let mut sum = 0u32;
-                for y in y0..y1 {
-                    let r = (cy + y) * frame.stride + cx;
-                    sum += frame.pixels[r + x0..r + x1]
-                        .iter()
-                        .map(|&p| u32::from(p))
-                        .sum::<u32>();
-                }
-                let count = ((y1 - y0) * (x1 - x0)) as u32;
-                let q = ((sum + count / 2) / count) as u8;
-                out[oy * mw + ox] = self.lut[self.masked(oy * mw + ox, q) as usize];
-            }
+        let crop = self.spec.crop;
+        let [cx, cy, cw, ch] = crop;
+        if cw == 0 || ch == 0 || cx + cw > frame.width || cy + ch > frame.height {
+            return Err(self.size_error(frame));
+        }
+        box_reduce(
+            frame.pixels,
+            frame.stride,
+            crop,
+            mw,
+            mh,
+            BoxMode::Mean,
+            &mut self.reduced,
+        );
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = self.lut[self.masked(i, self.reduced[i]) as usize];
         }
         Ok(())
     }
@@ -226,10 +214,6 @@ mod tests {
         pre.run(&Frame::new(12, 8, &px), &mut out).expect("frame");
         // (0 + 30) / 2 = 15; (60 + 90 + 120) / 3 = 90; (150 + 180 + 210) / 3 = 180.
         assert_eq!(&out[..3], &[15.0, 90.0, 180.0]);
-        // Rounding: (sum + count / 2) / count in integers.
-        assert_eq!(boxes(480, 128)[0], (0, 3));
-        assert_eq!(boxes(480, 128)[1], (3, 7));
-        assert_eq!(boxes(480, 128)[127], (476, 480));
     }
 
     #[test]

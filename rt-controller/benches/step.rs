@@ -40,16 +40,36 @@ fn setup() -> (Controller, CycleInputs, u64) {
     }
     let mut c = Controller::new(p);
     let mut t = 1_000_000_000u64;
-    c.step(&inputs, t);
-    c.handle_command(&OperatorCommand::new(CommandKind::Arm, 1));
+    // Commands take the loop's one path (the cycle's inputs); the F/T sensors deliver a new
+    // sample every cycle, as on the cell (the CNN law is refused until both have).
+    let cycle = |c: &mut Controller, inputs: &mut CycleInputs, t: &mut u64| {
+        *t += p.period_ns;
+        new_samples(inputs);
+        c.step(inputs, *t).reply
+    };
+    cycle(&mut c, &mut inputs, &mut t);
+    inputs.command = Some(OperatorCommand::new(CommandKind::Arm, 1));
+    let armed = cycle(&mut c, &mut inputs, &mut t).expect("a reply to Arm");
+    assert_eq!(armed.accepted, 1, "{armed:?}");
+    inputs.command = None;
     for _ in 0..5 {
-        t += p.period_ns;
-        c.step(&inputs, t);
+        cycle(&mut c, &mut inputs, &mut t);
     }
     let mut servo = OperatorCommand::new(CommandKind::Servo, 2);
     servo.law = ServoLaw::Cnn as u8;
-    assert_eq!(c.handle_command(&servo).accepted, 1);
+    inputs.command = Some(servo);
+    let reply = cycle(&mut c, &mut inputs, &mut t).expect("a reply to Servo");
+    assert_eq!(reply.accepted, 1, "{reply:?}");
+    inputs.command = None;
     (c, inputs, t)
+}
+
+/// A new F/T sample on both arms (the counter moves; the wrench stays).
+fn new_samples(inputs: &mut CycleInputs) {
+    for a in &mut inputs.arms {
+        a.ft.sample_counter = a.ft.sample_counter.wrapping_add(1);
+        a.ft.stamp_ns += 1_000_000;
+    }
 }
 
 fn correction(seq: u64, image_stamp_ns: u64) -> PoseCorrection {
@@ -72,6 +92,7 @@ fn bench(cr: &mut Criterion) {
         b.iter(|| {
             t += period;
             seq += 1;
+            new_samples(&mut inputs);
             inputs.correction = if seq % 16 == 0 {
                 Some(correction(seq, t - 30 * period))
             } else {
@@ -84,6 +105,7 @@ fn bench(cr: &mut Criterion) {
         b.iter(|| {
             t += period;
             seq += 1;
+            new_samples(&mut inputs);
             inputs.correction = Some(correction(seq, t - 30 * period));
             black_box(c.step(black_box(&inputs), t));
         })
@@ -109,6 +131,7 @@ fn bench(cr: &mut Criterion) {
         b.iter(|| {
             t += period;
             seq += 1;
+            new_samples(&mut inputs);
             k = (k + 1) % path.len();
             for (arm, q) in inputs.arms.iter_mut().zip(path[k].iter()) {
                 arm.joints.q_rad = *q;

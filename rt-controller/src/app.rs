@@ -49,10 +49,10 @@ pub enum Messages {
 }
 
 impl MessageIo for Messages {
-    fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller) {
+    fn receive(&mut self, inputs: &mut CycleInputs) {
         match self {
-            Messages::Ipc(m) => m.receive(inputs, controller),
-            Messages::None(m) => m.receive(inputs, controller),
+            Messages::Ipc(m) => m.receive(inputs),
+            Messages::None(m) => m.receive(inputs),
         }
     }
     fn publish(&mut self, out: &CycleOutputs, status: Option<&ControllerStatus>) {
@@ -74,6 +74,10 @@ pub struct AutoStart {
 impl<K> CycleHook<K> for AutoStart {
     fn before_step(&mut self, _cycle: u64, _now_ns: u64, _cell: &K, inputs: &mut CycleInputs) {
         let Some(law) = self.law else { return };
+        // An operator's command this cycle goes first; ours waits for the next.
+        if inputs.command.is_some() {
+            return;
+        }
         if !self.armed {
             inputs.command = Some(OperatorCommand::new(CommandKind::Arm, 1));
             self.armed = true;

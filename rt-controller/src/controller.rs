@@ -102,8 +102,8 @@ pub struct CycleInputs {
     pub correction: Option<PoseCorrection>,
     /// The newest feature observation, if one arrived.
     pub features: Option<FeatureObservation>,
-    /// An operator command, if one came (the IPC server may also call
-    /// [`Controller::handle_command`] directly).
+    /// An operator command, if one came: the only way a command reaches the controller (its
+    /// reply is [`CycleOutputs::reply`]).
     pub command: Option<OperatorCommand>,
     /// Deadline misses in a row up to this cycle (0 when the cycle started on time).
     pub consecutive_overruns: u32,
@@ -361,7 +361,7 @@ impl Controller {
 
     /// Handles one operator command and answers it. Power requests it causes go out with the
     /// next step's outputs.
-    pub fn handle_command(&mut self, cmd: &OperatorCommand) -> CommandReply {
+    pub(crate) fn handle_command(&mut self, cmd: &OperatorCommand) -> CommandReply {
         let (accepted, reason) = self.command_inner(cmd);
         let mut r = CommandReply::new(cmd.seq, accepted, self.mode as u8, reason);
         r.fault_bits = self.fault_bits;

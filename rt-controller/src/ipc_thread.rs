@@ -2,7 +2,7 @@
 //!
 //! Why: iceoryx2 0.10 heap-allocates one `Arc` per loaned sample (its
 //! `ChunkMutSharedState::new`), and `send`/`receive` may map new shared memory when a peer
-//! (re)connects (DESIGN.md section 3). Neither belongs in the hard loop. Here the loop only
+//! (re)connects (docs/design.md section 3). Neither belongs in the hard loop. Here the loop only
 //! writes and reads [`Mailbox`]es (triple buffers: wait-free, no allocation, no lock, no
 //! syscall), and a helper thread owns [`ControllerIpc`] and moves the messages:
 //! - state and status: loop -> mailbox -> helper -> publish (latest value; the helper polls at
@@ -24,7 +24,7 @@ use ipc_types::{
     RobotState,
 };
 
-use crate::controller::{Controller, CycleInputs, CycleOutputs, FeatureObservation};
+use crate::controller::{CycleInputs, CycleOutputs, FeatureObservation};
 use crate::ipc::ControllerIpc;
 use crate::runner::MessageIo;
 
@@ -115,6 +115,8 @@ pub struct ThreadedIpc {
     features: MailboxReader<ImageFeatures>,
     commands: MailboxReader<(u64, OperatorCommand)>,
     replies: MailboxWriter<(u64, CommandReply)>,
+    /// The helper's token and the sequence number of the command this cycle carries.
+    pending_reply: Option<(u64, u64)>,
     stop: Arc<AtomicBool>,
     helper: Option<JoinHandle<u64>>,
 }
@@ -220,6 +222,7 @@ impl ThreadedIpc {
             features: feat_r,
             commands: cmd_r,
             replies: reply_w,
+            pending_reply: None,
             stop,
             helper: Some(helper),
         })
@@ -246,7 +249,7 @@ impl Drop for ThreadedIpc {
 }
 
 impl MessageIo for ThreadedIpc {
-    fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller) {
+    fn receive(&mut self, inputs: &mut CycleInputs) {
         if let Some(c) = self.corrections.read() {
             inputs.correction = Some(c);
         }
@@ -254,12 +257,17 @@ impl MessageIo for ThreadedIpc {
             inputs.features = FeatureObservation::from_message(&f);
         }
         if let Some((token, cmd)) = self.commands.read() {
-            let reply = controller.handle_command(&cmd);
-            self.replies.write((token, reply));
+            inputs.command = Some(cmd);
+            self.pending_reply = Some((token, cmd.seq));
         }
     }
 
     fn publish(&mut self, out: &CycleOutputs, status: Option<&ControllerStatus>) {
+        if let (Some((token, seq)), Some(reply)) = (self.pending_reply.take(), out.reply)
+            && reply.seq == seq
+        {
+            self.replies.write((token, reply));
+        }
         self.state.write(out.state);
         if let Some(s) = status {
             self.status.write(*s);

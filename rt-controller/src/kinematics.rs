@@ -7,7 +7,7 @@
 //!
 //! # Units
 //! A condition number mixes metres and radians unless the Jacobian is normalised first
-//! (DESIGN.md section 6): the translational rows are divided by a characteristic length `L`
+//! (docs/design.md section 6): the translational rows are divided by a characteristic length `L`
 //! (twists likewise), so that 1 rad/s of rotation weighs as much as `L` m/s of translation.
 //! Damping and the condition number both refer to this normalised Jacobian.
 //!
@@ -35,6 +35,7 @@
 //! within their bound, the step falls back to nalgebra's SVD and a Cholesky solve
 //! ([`dls_solve_reference`]), which the tests also compare against.
 
+pub use hal::kinematics::coord_delta;
 use hal::kinematics::wrap_angle;
 use ipc_types::POSE_DIM;
 use nalgebra::{Matrix6, SVD, UnitQuaternion, Vector3, Vector6};
@@ -486,18 +487,6 @@ pub fn rotate_pose(pose: &PoseVec, w: &Vector3<f64>) -> PoseVec {
     let r2 = UnitQuaternion::from_scaled_axis(*w) * r;
     let (rx, ry, rz) = r2.euler_angles();
     [pose[0], pose[1], pose[2], rx, ry, rz]
-}
-
-/// Component-wise `to - from`, angles wrapped into (-pi, pi].
-pub fn coord_delta(from: &PoseVec, to: &PoseVec) -> PoseVec {
-    let mut d = [0.0; POSE_DIM];
-    for k in 0..POSE_DIM {
-        d[k] = to[k] - from[k];
-        if k >= 3 {
-            d[k] = wrap_angle(d[k]);
-        }
-    }
-    d
 }
 
 /// Component-wise `pose + delta`, angles wrapped.

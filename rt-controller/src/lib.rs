@@ -25,7 +25,6 @@ pub mod controller;
 pub mod hal_io;
 pub mod history;
 pub mod ipc;
-pub mod ipc_io;
 pub mod ipc_thread;
 pub mod kinematics;
 pub mod laws;

@@ -13,7 +13,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ipc_types::{ControllerStatus, LatencySummary, NUM_ARMS};
+use ipc_types::{CommandReply, ControllerStatus, LatencySummary, NUM_ARMS, OperatorCommand};
 use serde::Serialize;
 
 use crate::config::RtConfig;
@@ -114,11 +114,16 @@ pub trait CellIo {
 }
 
 /// The message side of a cycle (the iceoryx2 endpoint, or nothing).
+///
+/// Operator commands take the one path every command takes into the controller: `receive`
+/// puts at most one into [`CycleInputs::command`], the step answers it in
+/// [`CycleOutputs::reply`], and `publish` sends that reply back to whoever asked.
 pub trait MessageIo {
-    /// Fills `inputs.correction` (and features) with the newest messages, and answers pending
-    /// operator commands through `controller`.
-    fn receive(&mut self, inputs: &mut CycleInputs, controller: &mut Controller);
-    /// Publishes the cycle's state, and `status` when one is due.
+    /// Fills `inputs.correction`, `inputs.features` and `inputs.command` with the newest
+    /// messages.
+    fn receive(&mut self, inputs: &mut CycleInputs);
+    /// Publishes the cycle's state, the reply to the cycle's command if there was one, and
+    /// `status` when one is due.
     fn publish(&mut self, out: &CycleOutputs, status: Option<&ControllerStatus>);
 }
 
@@ -127,7 +132,7 @@ pub trait MessageIo {
 pub struct NoMessages;
 
 impl MessageIo for NoMessages {
-    fn receive(&mut self, _inputs: &mut CycleInputs, _controller: &mut Controller) {}
+    fn receive(&mut self, _inputs: &mut CycleInputs) {}
     fn publish(&mut self, _out: &CycleOutputs, _status: Option<&ControllerStatus>) {}
 }
 
@@ -163,11 +168,15 @@ pub struct LoopStats {
     pub compute: Histogram,
 }
 
-/// Hooks a run calls every cycle, with a look at the cell (tests inject oracle corrections
-/// from a simulator's ground truth here; the binary does nothing).
+/// Hooks a run calls every cycle, with a look at the cell (the lockstep benchmark runs the
+/// camera and the perception core here; tests inject oracle corrections from a simulator's
+/// ground truth; the binary does nothing).
 pub trait CycleHook<K> {
-    /// Before the step: may change `inputs`.
+    /// Before the step, after the messages: may change `inputs`.
     fn before_step(&mut self, _cycle: u64, _now_ns: u64, _cell: &K, _inputs: &mut CycleInputs) {}
+    /// After the step and the cell's write, with what the step published (the state a
+    /// subscriber would receive this cycle, the command reply).
+    fn after_step(&mut self, _cycle: u64, _now_ns: u64, _cell: &K, _out: &CycleOutputs) {}
 }
 
 /// No hook.
@@ -185,6 +194,10 @@ pub struct Runner<C, K, M, H = NoHook> {
     pub hook: H,
     pub stats: LoopStats,
     inputs: CycleInputs,
+    /// A command for the next cycle from an in-process driver ([`Runner::send`]).
+    queued: Option<OperatorCommand>,
+    /// The reply to the last command a cycle carried.
+    reply: Option<CommandReply>,
 }
 
 impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
@@ -197,7 +210,38 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
             hook,
             stats: LoopStats::default(),
             inputs: CycleInputs::default(),
+            queued: None,
+            reply: None,
         }
+    }
+
+    /// Queues `cmd` for the next cycle, for a driver in this process (lockstep runs, tests): it
+    /// takes the same path as a command from the message side, [`CycleInputs::command`], in a
+    /// cycle whose message side brought none. Its reply is [`Self::take_reply`] after that
+    /// cycle.
+    pub fn send(&mut self, cmd: OperatorCommand) {
+        self.queued = Some(cmd);
+        self.reply = None;
+    }
+
+    /// The reply to the last command a cycle carried, once.
+    pub fn take_reply(&mut self) -> Option<CommandReply> {
+        self.reply.take()
+    }
+
+    /// [`Self::send`], one cycle, and the reply (`None` only when the run stopped before the
+    /// cycle ran).
+    pub fn command(&mut self, cmd: OperatorCommand) -> Option<CommandReply> {
+        self.send(cmd);
+        let stop = AtomicBool::new(false);
+        self.run(
+            &RunLimits {
+                max_cycles: 1,
+                ..RunLimits::default()
+            },
+            &stop,
+        );
+        self.take_reply()
     }
 
     /// Runs until `limits`, `stop` or a completed shutdown. Nothing in here allocates.
@@ -244,13 +288,20 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
         self.inputs.features = None;
         self.inputs.command = None;
         self.inputs.consecutive_overruns = self.stats.consecutive_overruns;
-        self.messages
-            .receive(&mut self.inputs, &mut self.controller);
+        self.messages.receive(&mut self.inputs);
+        if self.inputs.command.is_none() {
+            self.inputs.command = self.queued.take();
+        }
         self.hook
             .before_step(self.stats.cycles, now_ns, &self.cell, &mut self.inputs);
+        let cycle = self.stats.cycles;
         self.stats.cycles += 1;
         let out = self.controller.step(&self.inputs, now_ns);
         self.cell.write(out);
+        if out.reply.is_some() {
+            self.reply = out.reply;
+        }
+        self.hook.after_step(cycle, now_ns, &self.cell, out);
         let status_due = out.status.mode != *last_mode
             || (limits.status_every > 0 && self.stats.cycles.is_multiple_of(limits.status_every));
         if status_due {

@@ -4,10 +4,9 @@
 //! - with a perfect correction (the simulator's true pose error), both arms reach r* from
 //!   anywhere in the task space to within 0.05 mm and 0.05 deg.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::AtomicBool;
 
+use hal::alloc_count::allocations_during;
 use hal::cell::ArmId;
 use hal::kinematics::{IkOptions, reference};
 use ipc_types::{
@@ -25,58 +24,8 @@ use sim_hal::contact::SpringContact;
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 
-// ---- a counting allocator, counting only on the thread that asked for it ----
-
-struct Counting;
-
-thread_local! {
-    static COUNT_ON: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the allocator may run during thread teardown.
-    let _ = COUNT_ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; the bookkeeping touches only const-initialised
-// thread-locals, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static ALLOC: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> u64 {
-    COUNT.with(|c| c.set(0));
-    COUNT_ON.with(|on| on.set(true));
-    f();
-    COUNT_ON.with(|on| on.set(false));
-    COUNT.with(|c| c.get())
-}
+static ALLOC: hal::alloc_count::Counting = hal::alloc_count::Counting;
 
 // ---- fixtures ----
 
@@ -198,12 +147,10 @@ fn start<C: Clock2, K: CellIo, M: MessageIo, H: CycleHook<K>>(
     law: ServoLaw,
 ) {
     run_for(r, 2);
-    let reply = r.controller.handle_command(&command(CommandKind::Arm, law));
+    let reply = r.command(command(CommandKind::Arm, law)).expect("reply");
     assert_eq!(reply.accepted, 1, "{reply:?}");
     run_for(r, 20);
-    let reply = r
-        .controller
-        .handle_command(&command(CommandKind::Servo, law));
+    let reply = r.command(command(CommandKind::Servo, law)).expect("reply");
     assert_eq!(reply.accepted, 1, "{reply:?}");
 }
 

@@ -43,6 +43,7 @@
 
 use crate::cloth::{Cloth, PadPose};
 use crate::{CLOTH_SIZE_M, PAD_A_REF_CELL_M, PAD_B_REF_CELL_M, PAD_RADIUS_M};
+use ipc_types::image::{BoxMode, box_reduce};
 
 /// Half-width of the task space in x and y around each pad's reference, m.
 pub const TASK_HALF_WIDTH_M: f64 = 0.005;
@@ -563,28 +564,13 @@ impl Camera {
             src.len() >= w * h && out.len() >= side * side,
             "downsample: buffers too short"
         );
-        let (u_off, v_off) = ((w - crop) / 2, (h - crop) / 2);
-        for oy in 0..side {
-            let (y0, y1) = (oy * crop / side, (oy + 1) * crop / side);
-            for ox in 0..side {
-                let (x0, x1) = (ox * crop / side, (ox + 1) * crop / side);
-                let mut sum = 0u32;
-                let mut min = 255u8;
-                for y in y0..y1 {
-                    let row = &src[(v_off + y) * w + u_off..][x0..x1];
-                    for &p in row {
-                        sum += u32::from(p);
-                        min = min.min(p);
-                    }
-                }
-                let count = ((y1 - y0) * (x1 - x0)) as u32;
-                out[oy * side + ox] = if mask_like && min == 0 {
-                    0
-                } else {
-                    ((sum + count / 2) / count) as u8
-                };
-            }
-        }
+        let mode = if mask_like {
+            BoxMode::ZeroWins
+        } else {
+            BoxMode::Mean
+        };
+        let square = [(w - crop) / 2, (h - crop) / 2, crop, crop];
+        box_reduce(src, w, square, side, side, mode, out);
     }
 }
 

@@ -1,6 +1,6 @@
 //! The other end of `hal::can`: simulated ATI force/torque sensors on an in-memory CAN bus.
 //!
-//! This kernel has no SocketCAN (DESIGN.md section 8), so the CAN master
+//! This kernel has no SocketCAN (docs/design.md section 8), so the CAN master
 //! ([`hal::can::CanFt`]) is tested against [`MemoryCan`], a [`CanTransport`] whose far end is
 //! a set of [`AtiFtNode`]s: the frames the master sends reach every node when the master next
 //! looks at the bus (`recv`), and what the nodes answer queues for it. [`SensorsOnCan`] wraps

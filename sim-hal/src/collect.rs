@@ -58,7 +58,6 @@ use ipc_types::Pose;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -648,32 +647,6 @@ pub fn write_gallery(cfg: &CollectConfig, dir: &Path) -> Result<(), CollectError
     write_png(&dir.join("roi_mask.png"), w, h, c.roi_mask_full())
 }
 
-fn json_f64(s: &mut String, v: f64) {
-    if v.is_finite() {
-        let _ = write!(s, "{v:?}");
-    } else {
-        s.push_str("null");
-    }
-}
-
-fn json_rows<const N: usize>(s: &mut String, rows: &[[f64; N]; 2]) {
-    s.push('[');
-    for (i, r) in rows.iter().enumerate() {
-        if i > 0 {
-            s.push(',');
-        }
-        s.push('[');
-        for (k, &v) in r.iter().enumerate() {
-            if k > 0 {
-                s.push(',');
-            }
-            json_f64(s, v);
-        }
-        s.push(']');
-    }
-    s.push(']');
-}
-
 const README: &str = include_str!("collect/README.md");
 
 /// Runs the whole collection into `out_dir`: episodes spread over `cfg.threads` threads,
@@ -775,30 +748,26 @@ pub fn collect(
         return Err(CollectError::Worker);
     }
     let mean_max_height_m = writer.mean_target_height_m();
-    let mut meta = String::new();
-    let _ = write!(
-        meta,
-        "\"seed\":{},\"moves_per_press\":{},\"fine_moves\":{},\"fine_half_width_m\":{},\"fine_half_angle_rad\":{},\"task_half_width_m\":",
-        cfg.seed,
-        cfg.moves_per_press,
-        cfg.fine_moves,
-        cfg.fine_half_width_m,
-        cfg.fine_half_angle_rad,
-    );
-    json_f64(&mut meta, TASK_HALF_WIDTH_M);
-    meta.push_str(",\"task_half_angle_rad\":");
-    json_f64(&mut meta, TASK_HALF_ANGLE_RAD);
-    meta.push_str(",\"pad_ref_cell_m\":[");
-    json_f64(&mut meta, PAD_A_REF_CELL_M[0]);
-    meta.push(',');
-    json_f64(&mut meta, PAD_A_REF_CELL_M[1]);
-    meta.push(',');
-    json_f64(&mut meta, PAD_B_REF_CELL_M[0]);
-    meta.push(',');
-    json_f64(&mut meta, PAD_B_REF_CELL_M[1]);
-    meta.push_str("],\"simulated_s\":");
-    json_f64(&mut meta, simulated_s);
-    let written = writer.finish(&cfg.camera, &meta)?;
+    let meta = match serde_json::json!({
+        "seed": cfg.seed,
+        "moves_per_press": cfg.moves_per_press,
+        "fine_moves": cfg.fine_moves,
+        "fine_half_width_m": cfg.fine_half_width_m,
+        "fine_half_angle_rad": cfg.fine_half_angle_rad,
+        "task_half_width_m": TASK_HALF_WIDTH_M,
+        "task_half_angle_rad": TASK_HALF_ANGLE_RAD,
+        "pad_ref_cell_m": [
+            PAD_A_REF_CELL_M[0],
+            PAD_A_REF_CELL_M[1],
+            PAD_B_REF_CELL_M[0],
+            PAD_B_REF_CELL_M[1]
+        ],
+        "simulated_s": simulated_s,
+    }) {
+        serde_json::Value::Object(m) => m,
+        _ => serde_json::Map::new(),
+    };
+    let written = writer.finish(&cfg.camera, meta)?;
 
     write_gallery(cfg, &out_dir.join("gallery"))?;
     Ok(Summary {
@@ -963,41 +932,33 @@ impl DatasetWriter {
             let label_cell: [[f64; 6]; 2] =
                 [0, 1].map(|i| [0, 1, 2, 3, 4, 5].map(|k| tgt.pad_cell[i][k] - cur.pad_cell[i][k]));
             self.target_height_sum_m += tgt.max_height_m;
-            let s = &mut self.pairs_json;
+            let record = PairRecord {
+                index: self.pairs,
+                episode: ep.index,
+                step: j,
+                pose_current: cur.pose,
+                pose_target: tgt.pose,
+                wrench_current: cur.wrench,
+                wrench_target: tgt.wrench,
+                label,
+                pad_current_cell: cur.pad_cell,
+                pad_target_cell: tgt.pad_cell,
+                wrench_current_cell: cur.wrench_cell,
+                wrench_target_cell: tgt.wrench_cell,
+                label_cell,
+                slip_current: cur.slip,
+                slip_target: tgt.slip,
+                max_height_current_m: cur.max_height_m,
+                max_height_target_m: tgt.max_height_m,
+            };
+            let line = serde_json::to_string(&record).map_err(|e| CollectError::Io {
+                path: self.dir.join("labels.json"),
+                source: e.into(),
+            })?;
             if self.pairs > 0 {
-                s.push_str(",\n");
+                self.pairs_json.push_str(",\n");
             }
-            let _ = write!(
-                s,
-                "{{\"index\":{},\"episode\":{},\"step\":{j},",
-                self.pairs, ep.index
-            );
-            for (name, rows) in [
-                ("pose_current", &cur.pose),
-                ("pose_target", &tgt.pose),
-                ("wrench_current", &cur.wrench),
-                ("wrench_target", &tgt.wrench),
-                ("label", &label),
-                ("pad_current_cell", &cur.pad_cell),
-                ("pad_target_cell", &tgt.pad_cell),
-                ("wrench_current_cell", &cur.wrench_cell),
-                ("wrench_target_cell", &tgt.wrench_cell),
-                ("label_cell", &label_cell),
-            ] {
-                let _ = write!(s, "\"{name}\":");
-                json_rows(s, rows);
-                s.push(',');
-            }
-            for (name, rows) in [("slip_current", &cur.slip), ("slip_target", &tgt.slip)] {
-                let _ = write!(s, "\"{name}\":");
-                json_rows(s, rows);
-                s.push(',');
-            }
-            s.push_str("\"max_height_current_m\":");
-            json_f64(s, cur.max_height_m);
-            s.push_str(",\"max_height_target_m\":");
-            json_f64(s, tgt.max_height_m);
-            s.push('}');
+            self.pairs_json.push_str(&line);
             self.pairs += 1;
             n += 1;
         }
@@ -1006,15 +967,14 @@ impl DatasetWriter {
     }
 
     /// Flushes the images and writes `roi_mask.u8`, `labels.json` and `README.md`; returns the
-    /// pairs written. `extra_meta` goes into `labels.json`'s `meta`
-    /// after the layout keys: JSON object members without the braces (empty for none).
+    /// pairs written. `extra_meta` goes into `labels.json`'s `meta` after the layout keys.
     ///
     /// # Errors
     /// When a file cannot be written.
     pub fn finish(
         mut self,
         camera: &CameraParams,
-        extra_meta: &str,
+        extra_meta: serde_json::Map<String, serde_json::Value>,
     ) -> Result<usize, CollectError> {
         self.target.flush().map_err(io_error(&self.target_path))?;
         self.current.flush().map_err(io_error(&self.current_path))?;
@@ -1025,36 +985,41 @@ impl DatasetWriter {
         let mask_path = self.dir.join("roi_mask.u8");
         std::fs::write(&mask_path, &self.mask_small).map_err(io_error(&mask_path))?;
         let side = self.side;
-        let mut json = String::new();
-        let _ = write!(
-            json,
-            "{{\"meta\":{{\"format\":\"{FORMAT}\",\"pairs\":{},\"episodes\":{},\
-             \"image_side_px\":{side},\"image_bytes\":{},\"images\":{{\"target\":\"target.u8\",\"current\":\"current.u8\",\
-             \"roi_mask\":\"roi_mask.u8\"}},\"render_width_px\":{},\"render_height_px\":{},\"crop_px\":{},\
-             \"pose_layout\":\"[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B\",\
-             \"wrench_layout\":\"[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)\",\
-             \"label\":\"pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)\",\
-             \"cell_fields\":\"pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre\"",
-            self.pairs,
-            self.episodes,
-            side * side,
-            camera.width_px,
-            camera.height_px,
-            camera.width_px.min(camera.height_px),
-        );
+        let mut meta = match serde_json::json!({
+            "format": FORMAT,
+            "pairs": self.pairs,
+            "episodes": self.episodes,
+            "image_side_px": side,
+            "image_bytes": side * side,
+            "images": {"target": "target.u8", "current": "current.u8", "roi_mask": "roi_mask.u8"},
+            "render_width_px": camera.width_px,
+            "render_height_px": camera.height_px,
+            "crop_px": camera.width_px.min(camera.height_px),
+            "pose_layout": "[x_m, y_m, z_m, rx_rad, ry_rad, rz_rad] of each flange in its arm's base frame (R = Rz Ry Rx), arm A then B",
+            "wrench_layout": "[fx_n, fy_n, fz_n, tx_nm, ty_nm, tz_nm] on each tool in its F/T sensor frame, true (no bias, no noise)",
+            "label": "pose_target - pose_current per arm, angles wrapped to (-pi, pi] (hal::kinematics::pose_delta)",
+            "cell_fields": "pad_*_cell, wrench_*_cell, label_cell: pad poses and wrenches in the cell frame at the pad centre",
+        }) {
+            serde_json::Value::Object(m) => m,
+            _ => serde_json::Map::new(),
+        };
         if let Some(c) = &self.cloth {
-            let _ = write!(
-                json,
-                ",\"cloth_state\":{{\"particles\":{},\"files\":{{\"target\":\"cloth_target.f32\",\"current\":\"cloth_current.f32\"}},\
-                 \"layout\":\"per pair, per particle (grid row-major): [x_m, y_m, z_m, u_px, v_px] as little-endian f32; cell frame; (u, v) in the stored image\"}}",
-                c.particles,
+            meta.insert(
+                "cloth_state".into(),
+                serde_json::json!({
+                    "particles": c.particles,
+                    "files": {"target": "cloth_target.f32", "current": "cloth_current.f32"},
+                    "layout": "per pair, per particle (grid row-major): [x_m, y_m, z_m, u_px, v_px] as little-endian f32; cell frame; (u, v) in the stored image",
+                }),
             );
         }
-        if !extra_meta.is_empty() {
-            json.push(',');
-            json.push_str(extra_meta);
-        }
-        json.push_str("},\n\"pairs\":[\n");
+        meta.extend(extra_meta);
+        let head = serde_json::to_string(&meta).map_err(|e| CollectError::Io {
+            path: self.dir.join("labels.json"),
+            source: e.into(),
+        })?;
+        // The pairs were serialised one by one as they came; the document is assembled here.
+        let mut json = format!("{{\"meta\":{head},\n\"pairs\":[\n");
         json.push_str(&self.pairs_json);
         json.push_str("\n]}\n");
         let labels_path = self.dir.join("labels.json");
@@ -1063,6 +1028,28 @@ impl DatasetWriter {
         std::fs::write(&readme_path, README).map_err(io_error(&readme_path))?;
         Ok(self.pairs)
     }
+}
+
+/// One pair of `labels.json`.
+#[derive(Debug, serde::Serialize)]
+struct PairRecord {
+    index: usize,
+    episode: usize,
+    step: usize,
+    pose_current: [[f64; 6]; 2],
+    pose_target: [[f64; 6]; 2],
+    wrench_current: [[f64; 6]; 2],
+    wrench_target: [[f64; 6]; 2],
+    label: [[f64; 6]; 2],
+    pad_current_cell: [[f64; 6]; 2],
+    pad_target_cell: [[f64; 6]; 2],
+    wrench_current_cell: [[f64; 6]; 2],
+    wrench_target_cell: [[f64; 6]; 2],
+    label_cell: [[f64; 6]; 2],
+    slip_current: [[f64; 3]; 2],
+    slip_target: [[f64; 3]; 2],
+    max_height_current_m: f64,
+    max_height_target_m: f64,
 }
 
 /// Maps an I/O error on `path` to [`CollectError::Io`].

@@ -3,7 +3,7 @@
 //! Each control period the drive
 //! 1. takes the newest [`DriveOutput`] if a fresh one arrived, else counts a missed cycle
 //!    (the watchdog: more than [`DriveParams::watchdog_cycles`] missed cycles in a powered
-//!    state is a fault, like the EtherCAT SM watchdog of DESIGN.md section 7);
+//!    state is a fault, like the EtherCAT SM watchdog of docs/design.md section 7);
 //! 2. runs the CiA 402 device state machine on the controlword;
 //! 3. moves the joint: in Operation enabled (and mode CSV) its velocity follows the target
 //!    through a first-order lag, saturated at the acceleration and velocity limits; in Quick

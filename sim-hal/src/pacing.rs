@@ -3,7 +3,7 @@
 //! [`Pacer`] sleeps to absolute deadlines `start + k * period` (never "sleep one period",
 //! which accumulates drift), counts overruns, and when it falls behind skips ahead to the next
 //! future deadline instead of bursting through the missed ones (the ros2_control loop of
-//! DESIGN.md section 6). The world steps once per tick, so simulated time tracks wall time
+//! docs/design.md section 6). The world steps once per tick, so simulated time tracks wall time
 //! to within the skipped periods, which the pacer reports.
 
 use std::time::{Duration, Instant};

@@ -5,9 +5,7 @@
 //! Only the measuring thread counts: the test harness's own thread allocates when it blocks on
 //! the test's result (std's channel context), at a moment that load decides.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell as StdCell;
-
+use hal::alloc_count::allocations_during;
 use hal::cell::{ArmId, Cell};
 use hal::kinematics::ArmModel;
 use hal::{CellBus, DriveGroup, ForceTorqueSensor, PowerRequest};
@@ -15,48 +13,8 @@ use nalgebra::Vector6;
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 
-struct Counting;
-
-thread_local! {
-    static COUNT_ON: StdCell<bool> = const { StdCell::new(false) };
-    static COUNT: StdCell<u64> = const { StdCell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the allocator may run during thread teardown.
-    let _ = COUNT_ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator unchanged; the bookkeeping touches only
-// const-initialised thread-locals, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: hal::alloc_count::Counting = hal::alloc_count::Counting;
 
 /// One controller-like cycle: read, kinematics, a resolved-rate command, write.
 fn cycle<B: CellBus>(cell: &mut Cell<B>, model: &ArmModel, k: u64) -> f64 {
@@ -90,14 +48,13 @@ fn count_cycles<B: CellBus>(mut cell: Cell<B>, warmup: u64, measured: u64) -> u6
     for k in 1..=warmup {
         sink += cycle(&mut cell, &model, k);
     }
-    COUNT.with(|c| c.set(0));
-    COUNT_ON.with(|on| on.set(true));
-    for k in warmup + 1..=warmup + measured {
-        sink += cycle(&mut cell, &model, k);
-    }
-    COUNT_ON.with(|on| on.set(false));
+    let n = allocations_during(|| {
+        for k in warmup + 1..=warmup + measured {
+            sink += cycle(&mut cell, &model, k);
+        }
+    });
     assert!(sink.is_finite());
-    COUNT.with(|c| c.get())
+    n
 }
 
 #[test]

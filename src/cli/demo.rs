@@ -17,12 +17,9 @@
 //! ground truth; Foxglove opens it).
 //! The ground truth comes from the world's `SimTruth`, which the controller never reads.
 
-use crate::cli::bench_servo::{self, Scenario, TOL_DEG, TOL_HEIGHT_MM, TOL_MM};
 use crate::cli::operator::{Operator, To, command, servo};
-use crate::report::{images, plots, recording::Recorder};
 use anyhow::{Context, bail};
 use clap::Args as ClapArgs;
-use hal::kinematics::pose_delta;
 use ipc_types::node::{self, Svc};
 use ipc_types::services::{
     CAMERA_FRAME, CONTROLLER_STATUS, IMAGE_FEATURES, POSE_CORRECTION, ROBOT_STATE, SIM_TRUTH,
@@ -35,6 +32,11 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use vservo_eval::criterion::{self, HOLD_S, Hold, WINDOW_S, servo_error};
+use vservo_eval::perturbation::{self, Scenario};
+use vservo_eval::recording::Recorder;
+use vservo_eval::stats::{Quantiles, quantiles};
+use vservo_eval::{images, plots};
 
 /// The controller configuration the demo runs on (the shipped default).
 const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
@@ -53,10 +55,10 @@ pub struct Args {
     #[arg(long, default_value = "demo-report")]
     pub out: PathBuf,
     /// Servo time limit, seconds (the paper's Fig. 6 window).
-    #[arg(long, default_value_t = bench_servo::WINDOW_S)]
+    #[arg(long, default_value_t = WINDOW_S)]
     pub timeout: f64,
     /// Converged means within tolerance for this long, seconds.
-    #[arg(long, default_value_t = bench_servo::HOLD_S)]
+    #[arg(long, default_value_t = HOLD_S)]
     pub hold: f64,
     /// Servo for the whole `--timeout` even once converged, as `vservo bench servo` does, so
     /// that the final errors are those at the end of the window and compare with the
@@ -125,17 +127,6 @@ impl Drop for Managed {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// Per-arm error to the target in the servoed axes: x, y in mm, rz in deg.
-fn servo_error(current: &Pose, target: &Pose) -> [f64; 3] {
-    let d = pose_delta(current, target);
-    [d[0] * 1e3, d[1] * 1e3, d[5].to_degrees()]
-}
-
-/// The benchmark's tolerance: the planar distance within `TOL_MM`, |rz| within `TOL_DEG`.
-fn within(e: &[f64; 3]) -> bool {
-    e[0].hypot(e[1]) <= TOL_MM && e[2].abs() <= TOL_DEG
 }
 
 /// Every subscription of the demo, with the newest value of each.
@@ -275,8 +266,8 @@ struct Summary {
     /// Over the servo phase's valid corrections the demo saw: perception's inference time, and
     /// each correction's age when perception published it (image capture to publication, on
     /// the bus clock), against the controller's `timeouts.stale_correction_ms`.
-    inference_ms: bench_servo::Quantiles,
-    correction_age_ms: bench_servo::Quantiles,
+    inference_ms: Quantiles,
+    correction_age_ms: Quantiles,
     error_units: &'static str,
     arms: [ArmSummary; 2],
     max_height_mm_initial: f64,
@@ -437,8 +428,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
 
     // 3. Perturb with PBVS to a seeded pose inside the task space, as the benchmark does.
-    let perturbation = bench_servo::perturbation(args.scenario, args.seed);
-    let goals = bench_servo::perturbed_goals(&target_truth.flange_pose_base, &perturbation);
+    let perturbation = perturbation::perturbation(args.scenario, args.seed);
+    let goals = perturbation::perturbed_goals(&target_truth.flange_pose_base, &perturbation);
     retry_until_accepted(&mut operator, &mut watch, servo(ServoLaw::Pbvs, goals))?;
     println!(
         "vservo demo: moving pad A by ({:+.2} mm, {:+.2} mm, {:+.2} deg), B by ({:+.2} mm, {:+.2} mm, {:+.2} deg)",
@@ -488,8 +479,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut traj: [[Vec<(f64, f64)>; 3]; 2] = Default::default();
     let mut ssd_curve: Vec<(f64, f64)> = Vec::new();
     let mut next_print = t_start + Duration::from_secs(1);
-    let mut within_since: Option<f64> = None;
-    let mut converged_at: Option<f64> = None;
+    let mut hold = Hold::new(args.hold);
     let mut last_truth_seq = 0;
     let ssd_initial = images::ssd(&target_frame, &initial_frame);
     let mut ssd_now = ssd_initial;
@@ -536,20 +526,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     traj[a][k].push((ts, e[a][k]));
                 }
             }
-            let ok = within(&e[0]) && within(&e[1]) && t.max_height_m * 1e3 < TOL_HEIGHT_MM;
-            within_since = match (ok, within_since) {
-                (true, None) => Some(ts),
-                (true, s) => s,
-                (false, _) => None,
-            };
-            if converged_at.is_none()
-                && let Some(s) = within_since
-                && ts - s >= args.hold
-            {
-                converged_at = Some(s);
-                if !args.full_window {
-                    break;
-                }
+            let (mm, deg): (Vec<f64>, Vec<f64>) = e.iter().map(criterion::distance).unzip();
+            let converged_before = hold.converged_at_s().is_some();
+            hold.sample(ts, criterion::all_within(&mm, &deg, t.max_height_m * 1e3));
+            if !converged_before && hold.converged_at_s().is_some() && !args.full_window {
+                break;
             }
         }
         if Instant::now() >= next_print {
@@ -628,13 +609,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     let summary = Summary {
         seed: args.seed,
-        converged: converged_at.is_some(),
-        time_to_converge_s: converged_at,
+        converged: hold.converged_at_s().is_some(),
+        time_to_converge_s: hold.converged_at_s(),
         servo_time_s,
         full_window: args.full_window,
         holding_s,
-        inference_ms: bench_servo::quantiles(inference_ms),
-        correction_age_ms: bench_servo::quantiles(correction_age_ms),
+        inference_ms: quantiles(inference_ms),
+        correction_age_ms: quantiles(correction_age_ms),
         error_units: "[x mm, y mm, rz deg], target minus current, each arm's base frame",
         arms: core::array::from_fn(|a| ArmSummary {
             initial_error: initial_errors[a],
@@ -658,7 +639,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _ = operator.send(To::Controller, command(CommandKind::Shutdown));
     drop((world, controller, perception));
     watch.recorder.finish()?;
-    match converged_at {
+    match hold.converged_at_s() {
         Some(t) if args.full_window => println!(
             "vservo demo: converged after {t:.2} s, servoed to {servo_time_s:.1} s (final errors A {:?}, B {:?}); report in {}",
             final_errors[0].map(|v| (v * 100.0).round() / 100.0),
@@ -727,18 +708,4 @@ fn print_progress(watch: &Watch, target: &SimTruth, t: f64, ssd: f64) {
         e[1][2],
         truth.max_height_m * 1e3
     );
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_demo_holds_the_benchmarks_tolerance_a_disc_not_a_box() {
-        assert!(within(&[0.3, 0.3, 0.4]));
-        assert!(within(&[0.0, -0.5, -0.5]));
-        // 0.4 mm in x and in y is 0.57 mm from the target: outside, as in `bench servo`.
-        assert!(!within(&[0.4, 0.4, 0.0]));
-        assert!(!within(&[0.0, 0.0, 0.51]));
-    }
 }

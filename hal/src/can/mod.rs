@@ -1,7 +1,7 @@
 //! CAN: the force/torque sensors on a CAN bus beside the drives' fieldbus.
 //!
 //! The mission's cell reads its wrist force/torque sensors over CAN (ATI's CAN interface,
-//! DESIGN.md section 8) while the drives stay on EtherCAT or the sim bus: twelve CiA 402
+//! docs/design.md section 8) while the drives stay on EtherCAT or the sim bus: twelve CiA 402
 //! drives at 1 kHz do not fit one 1 Mbit/s CAN bus (about 40 frames a millisecond), two
 //! sensors do (six frames, about two thirds of the bus). This module holds that wire protocol
 //! and its master side without any I/O:
@@ -97,7 +97,7 @@ pub trait CanTransport {
     fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, Self::Error>;
 }
 
-/// ATI's CAN protocol for its F/T sensors (DESIGN.md section 8).
+/// ATI's CAN protocol for its F/T sensors (docs/design.md section 8).
 pub mod ati {
     use ipc_types::Wrench;
 

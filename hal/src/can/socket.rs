@@ -3,7 +3,7 @@
 //! Opening fails with a sentence that names the interface and the cause: no such interface
 //! (ENODEV: `ip link add dev vcan0 type vcan` makes a virtual one) or no CAN in this kernel
 //! (EAFNOSUPPORT: the `can` and `can_raw` modules are missing, as on this project's build
-//! machines, DESIGN.md section 8).
+//! machines, docs/design.md section 8).
 
 use std::io;
 use std::time::{Duration, Instant};

@@ -1,7 +1,7 @@
 //! EtherCAT: the cell's slaves, their process data objects and the master backend.
 //!
 //! The cell on EtherCAT is a line of slaves: each arm's six joint drives (CiA 402 in cyclic
-//! synchronous velocity, DESIGN.md section 7), then one force/torque sensor per arm (ATI
+//! synchronous velocity, docs/design.md section 7), then one force/torque sensor per arm (ATI
 //! Axia80 class). This module holds what both ends of the wire agree on, without any I/O:
 //! the slaves' identities, their fixed PDO mappings ([`DRIVE_RXPDO`], [`DRIVE_TXPDO`],
 //! [`FT_TXPDO`]) and the conversion of each PDO between bytes and the SI process image of

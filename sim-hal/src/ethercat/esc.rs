@@ -2,7 +2,7 @@
 //! EEPROM interface, the AL state machine, the FMMUs and the process-data watchdog.
 //!
 //! What is emulated is what a master touches while it configures and cycles a slave without a
-//! mailbox (DESIGN.md section 7): plain memory for every register it writes (station address,
+//! mailbox (docs/design.md section 7): plain memory for every register it writes (station address,
 //! FMMUs, sync managers, DC registers: DC itself is not offered, feature bit 2 is clear), the
 //! read-only identity and link registers, EEPROM reads through 0x0502..0x050F (8 bytes per
 //! read, never busy), AL control to AL status with the standard's transition rules and status
