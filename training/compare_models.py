@@ -12,7 +12,7 @@ for models A and B (both must have been trained on these folders with that split
   of a least-squares fit of its residual on both arms' wrenches fitted on the training pairs (does
   force/torque hold what the network missed?).
 
-    .venv/bin/python training/compare_models.py --a models/definet-small --b /tmp/vs/m_gap --data DIRS...
+    .venv/bin/python training/compare_models.py --a models/definet-small --b OUT/m_gap --data DIRS...
 """
 
 from __future__ import annotations

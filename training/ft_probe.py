@@ -7,7 +7,7 @@ difference (target - current) on the current wrenches of both arms (and, as an u
 the true x-y differences of both arms) and prints its mean absolute error next to the spread of the
 labels, over all such pairs and over those within 2.5 deg.
 
-    .venv/bin/python training/ft_probe.py /tmp/vs_data/seed1 /tmp/vs_data/seed2 ...
+    .venv/bin/python training/ft_probe.py DATA/seed1 DATA/seed2 ...
 """
 
 from __future__ import annotations

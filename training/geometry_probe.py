@@ -23,7 +23,7 @@ Each feature set is fitted with ridge regression (standardised features, alpha p
 of the training episodes) and, with --mlp, with a two-layer MLP. Feature sets are the differences
 target - current, as the network's head sees the difference of its two encodings.
 
-    .venv/bin/python training/geometry_probe.py --data /tmp/vs/cs/seed101 ... --model models/definet-small
+    .venv/bin/python training/geometry_probe.py --data DATA/cs/seed101 ... --model models/definet-small
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ The images are a checker pattern warped by a displacement field that each arm's 
 reference pose drives (left half by arm A, right half by arm B), with a shading bump where the pads
 compress the cloth. It is learnable, not physical: use it for plumbing, never for a shipped model.
 
-    python training/synth.py --pairs 64 --seed 0 --out /tmp/synth
+    python training/synth.py --pairs 64 --seed 0 --out OUT/synth
 """
 
 from __future__ import annotations

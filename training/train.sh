@@ -2,8 +2,8 @@
 # One command: set up the Python environment (.venv, pinned) and train Multimodal DEFINET.
 #
 #   training/train.sh DATASET_DIR[,DATASET_DIR...] MODEL_DIR [definet.py train options...]
-#   training/train.sh /tmp/ds models/definet-small --epochs 30
-#   training/train.sh /tmp/ds1,/tmp/ds2 models/definet-small-noft --no-ft
+#   training/train.sh DATA/ds OUT/my-model --epochs 30
+#   training/train.sh DATA/ds1,DATA/ds2 OUT/my-model-noft --no-ft
 #
 # The dataset comes from `cargo run -p vservo -- collect --pairs N --seed S --out DATASET_DIR`.
 # Training uses 2 CPU threads (--threads to change); it writes checkpoint.pt, encoder.onnx, head.onnx,
