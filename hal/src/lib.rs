@@ -28,6 +28,8 @@
 //!
 //! # Modules
 //! - [`kinematics`]: VS-068 forward kinematics, geometric Jacobian, limits, IK, reference poses.
+//! - [`robot`]: arms described by URDF: the chain between two links, read at start-up, and its
+//!   fixed-size, allocation-free forward kinematics and geometric Jacobian.
 //! - [`cia402`]: sans-I/O CiA 402 power state machine, master and device side.
 //! - [`cell`]: [`cell::Cell`], the process image over any [`CellBus`], with per-arm views that
 //!   implement [`DriveGroup`] and [`ForceTorqueSensor`].
@@ -43,6 +45,7 @@ pub mod cia402;
 pub mod conformance;
 pub mod ethercat;
 pub mod kinematics;
+pub mod robot;
 #[cfg(feature = "sim-bus")]
 pub mod sim_bus;
 
