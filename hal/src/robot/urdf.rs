@@ -730,7 +730,7 @@ fn required<'a>(
         })
 }
 
-/// The `N` finite numbers of attribute `attribute` of `n`, or `default` when it is absent.
+/// The `K` finite numbers of attribute `attribute` of `n`, or `None` when it is absent.
 fn numbers<const K: usize>(
     n: roxmltree::Node<'_, '_>,
     attribute: &'static str,
