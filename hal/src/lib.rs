@@ -33,11 +33,14 @@
 //!   implement [`DriveGroup`] and [`ForceTorqueSensor`].
 //! - [`conformance`]: the trait contracts as checks, run against every backend's tests.
 //! - [`can`]: the F/T sensors on CAN (ATI's protocol) beside any drive bus, [`can::CanFt`].
-//! - [`ethercat`]: the cell's EtherCAT slaves and their PDOs; with feature `ethercat` the
+//! - [`canopen`]: CiA 301 object dictionary types (PDO mapping, data types) and sans-I/O
+//!   SDO client and server, transport-agnostic (CoE or CAN).
+//! - [`ethercat`]: the cell's EtherCAT slaves and their PDOs, the CoE mailbox framing; with feature `ethercat` the
 //!   SOEM master, [`ethercat::master::EthercatBus`].
 #![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
 pub mod can;
+pub mod canopen;
 pub mod cell;
 pub mod cia402;
 pub mod conformance;

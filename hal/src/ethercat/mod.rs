@@ -26,6 +26,7 @@
 //! differ from the layout above. It does not remap PDOs over CoE (0x1C12/0x1C13): a real
 //! drive whose default mapping differs needs that step before it can be used.
 
+pub mod coe;
 #[cfg(feature = "ethercat")]
 pub mod master;
 
