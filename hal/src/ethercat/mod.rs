@@ -22,9 +22,11 @@
 //! counts per force and per torque); [`Scaling`] holds the factors.
 //!
 //! # Limits
-//! The master maps what each slave's SII describes and refuses slaves whose mapped sizes
-//! differ from the layout above. It does not remap PDOs over CoE (0x1C12/0x1C13): a real
-//! drive whose default mapping differs needs that step before it can be used.
+//! The master maps what each slave describes (SOEM reads a mailbox slave's mapping objects
+//! over CoE, else its SII) and refuses slaves whose mapped sizes differ from the layout
+//! above. It does not remap PDOs over CoE (0x1C12/0x1C13) yet: a real drive whose default
+//! mapping differs needs that step before it can be used; [`coe`] and
+//! [`crate::canopen`] hold the pieces (framing, SDO client, [`crate::canopen::od::PdoMapping::downloads`]).
 
 pub mod coe;
 #[cfg(feature = "ethercat")]

@@ -1,14 +1,28 @@
 //! One emulated EtherCAT slave controller (ESC): its register file and process RAM, the SII
 //! EEPROM interface, the AL state machine, the FMMUs and the process-data watchdog.
 //!
-//! What is emulated is what a master touches while it configures and cycles a slave without a
-//! mailbox (DESIGN.md section 7): plain memory for every register it writes (station address,
-//! FMMUs, sync managers, DC registers: DC itself is not offered, feature bit 2 is clear), the
-//! read-only identity and link registers, EEPROM reads through 0x0502..0x050F (8 bytes per
-//! read, never busy), AL control to AL status with the standard's transition rules and status
-//! codes, and FMMUs that map byte-aligned logical ranges onto the sync managers' memory.
-//! Bit-granular FMMUs, mailboxes and DC are not emulated.
+//! What is emulated is what a master touches while it configures and cycles a slave (DESIGN.md
+//! section 7): plain memory for every register it writes (station address, FMMUs, sync
+//! managers, DC registers: DC itself is not offered, feature bit 2 is clear), the read-only
+//! identity and link registers, EEPROM reads through 0x0502..0x050F (8 bytes per read, never
+//! busy), AL control to AL status with the standard's transition rules and status codes, FMMUs
+//! that map byte-aligned logical ranges onto the sync managers' memory, and for a slave with a
+//! mailbox the SM0/SM1 mailbox sync managers with CoE behind them ([`super::coe`]).
+//! Bit-granular FMMUs and DC are not emulated.
+//!
+//! # Mailbox (ETG.1000.4 6.7.2)
+//! SM0 is the master's write mailbox, SM1 its read mailbox, both as the master programmed
+//! them (INIT to PRE-OP checks they are the SII's, else AL status code 0x0016). They act as
+//! mailboxes in PRE-OP, SAFE-OP and OP while enabled; in INIT the areas are plain memory and
+//! any pending mailbox is dropped. A write that covers SM0's last byte fills it (status bit
+//! 3); the slave consumes it at once, answers into SM1 and sets SM1's bit 3, which frees SM0.
+//! A write to a full SM0, or to SM1, is not accepted (no working counter, memory unchanged);
+//! a read of an empty SM1 is not accepted either; the read that covers SM1's last byte frees
+//! it, and a request that waited for SM1 to be free is answered then. Toggling SM1's repeat
+//! request (0x080E bit 1) puts the last answer in SM1 again and acknowledges in 0x080F bit 1.
+//! Broadcast reads (BRD) see the memory without these effects.
 
+use super::coe::CoeSlave;
 use super::sii::SlaveSpec;
 
 /// Bytes of emulated memory: registers 0x0000..0x0FFF and 4 KiB of process RAM.
@@ -51,6 +65,7 @@ pub mod al {
 /// AL status codes (ETG.1000.6 table 11).
 pub mod al_code {
     pub const INVALID_STATE_CHANGE: u16 = 0x0011;
+    pub const INVALID_MAILBOX_CONFIG: u16 = 0x0016;
     pub const UNKNOWN_STATE: u16 = 0x0012;
     pub const BOOTSTRAP_NOT_SUPPORTED: u16 = 0x0013;
     pub const SM_WATCHDOG: u16 = 0x001B;
@@ -72,6 +87,46 @@ pub struct Touched {
     pub written: bool,
 }
 
+/// The most bytes of one mailbox the emulator handles.
+const MAX_MAILBOX: usize = 512;
+/// Mailbox status bit of an SM status register (0x0805 + 8n).
+const SM_STATUS_FULL: u8 = 0x08;
+/// Repeat request (activate register, 0x0806 + 8n) and repeat acknowledge (PDI control,
+/// 0x0807 + 8n).
+const SM_REPEAT: u8 = 0x02;
+
+/// A slave's mailbox state: the CoE endpoint, the full flags and the last answer (for a
+/// repeat request).
+#[derive(Debug, Clone)]
+struct Mailbox {
+    coe: CoeSlave,
+    receive_full: bool,
+    send_full: bool,
+    last: Box<[u8; MAX_MAILBOX]>,
+    last_len: usize,
+    /// Answers given, requests dropped because a mailbox was not as configured.
+    answered: u64,
+}
+
+/// A mailbox sync manager's area as the master programmed it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Area {
+    start: usize,
+    len: usize,
+}
+
+impl Area {
+    fn end(self) -> usize {
+        self.start + self.len
+    }
+    fn overlaps(self, a: usize, b: usize) -> bool {
+        a < self.end() && self.start < b
+    }
+    fn covers_last(self, a: usize, b: usize) -> bool {
+        self.len > 0 && a < self.end() && self.end() <= b
+    }
+}
+
 /// One emulated slave controller. See the module docs.
 #[derive(Debug, Clone)]
 pub struct Esc {
@@ -80,6 +135,7 @@ pub struct Esc {
     sii: Vec<u16>,
     /// Bus time of the last process-data write into the outputs' sync manager, ns.
     last_output_ns: Option<u64>,
+    mailbox: Option<Mailbox>,
 }
 
 impl Esc {
@@ -90,6 +146,14 @@ impl Esc {
             mem: vec![0u8; MEM_BYTES].into_boxed_slice(),
             sii: spec.sii_words(),
             last_output_ns: None,
+            mailbox: spec.mailbox.map(|m| Mailbox {
+                coe: CoeSlave::new(m.coe),
+                receive_full: false,
+                send_full: false,
+                last: Box::new([0; MAX_MAILBOX]),
+                last_len: 0,
+                answered: 0,
+            }),
         };
         esc.put_u8(reg::TYPE, 0x11);
         esc.put_u8(reg::FMMU_COUNT, 3);
@@ -135,11 +199,43 @@ impl Esc {
         self.al_status() == al::OP
     }
 
-    /// Reads `buf.len()` bytes at `addr`; beyond the memory reads give 0.
-    pub fn read(&self, addr: u16, buf: &mut [u8]) {
-        for (k, b) in buf.iter_mut().enumerate() {
-            *b = self.mem.get(usize::from(addr) + k).copied().unwrap_or(0);
+    /// The slave's CoE endpoint (its object dictionary), if it has a mailbox.
+    pub fn coe(&self) -> Option<&CoeSlave> {
+        self.mailbox.as_ref().map(|m| &m.coe)
+    }
+
+    /// Mailbox requests answered so far.
+    pub fn mailbox_answers(&self) -> u64 {
+        self.mailbox.as_ref().map_or(0, |m| m.answered)
+    }
+
+    /// A master's read of `buf.len()` bytes at `addr`; beyond the memory reads give 0.
+    /// Returns whether the ESC accepted it (a read of an empty read mailbox is not, and
+    /// leaves `buf` as it was); see the module docs for the mailbox's side effects.
+    pub fn read(&mut self, addr: u16, buf: &mut [u8]) -> bool {
+        let (a, b) = (usize::from(addr), usize::from(addr) + buf.len());
+        let send = self.mailbox_area(1);
+        let receive = self.mailbox_area(0);
+        if let (Some(sm1), Some(mb)) = (send, &self.mailbox)
+            && sm1.overlaps(a, b)
+            && !mb.send_full
+        {
+            return false;
         }
+        if receive.is_some_and(|sm0| sm0.overlaps(a, b)) {
+            return false;
+        }
+        for (k, v) in buf.iter_mut().enumerate() {
+            *v = self.mem.get(a + k).copied().unwrap_or(0);
+        }
+        if let (Some(sm1), Some(mb)) = (send, &mut self.mailbox)
+            && sm1.covers_last(a, b)
+        {
+            mb.send_full = false;
+            self.sync_mailbox_status();
+            self.serve_mailbox();
+        }
+        true
     }
 
     /// ORs the memory at `addr` into `buf` (BRD).
@@ -150,9 +246,23 @@ impl Esc {
     }
 
     /// A master's write of `data` at `addr`: read-only registers keep their value, then the
-    /// write's side effects (AL control, EEPROM commands) run.
-    pub fn write(&mut self, addr: u16, data: &[u8]) {
+    /// write's side effects (AL control, EEPROM commands, mailboxes) run. Returns whether the
+    /// ESC accepted it (a write to a full write mailbox or to the read mailbox is not, and
+    /// changes nothing).
+    pub fn write(&mut self, addr: u16, data: &[u8]) -> bool {
         let start = usize::from(addr);
+        let (a, b) = (start, start + data.len());
+        let receive = self.mailbox_area(0);
+        if let Some(sm0) = receive
+            && sm0.overlaps(a, b)
+            && self.mailbox.as_ref().is_some_and(|m| m.receive_full)
+        {
+            return false;
+        }
+        if self.mailbox_area(1).is_some_and(|sm1| sm1.overlaps(a, b)) {
+            return false;
+        }
+        let repeat_before = self.mem[usize::from(reg::SM0) + 8 + 6] & SM_REPEAT;
         for (k, &b) in data.iter().enumerate() {
             let a = start + k;
             if a < MEM_BYTES && writable(a) {
@@ -167,6 +277,101 @@ impl Esc {
         if touches(reg::EEP_CONTROL) || touches(reg::EEP_CONTROL + 1) {
             self.eeprom_command();
         }
+        if touches(reg::SM0 + 8 + 6)
+            && self.mem[usize::from(reg::SM0) + 8 + 6] & SM_REPEAT != repeat_before
+        {
+            self.repeat_mailbox();
+        }
+        if let (Some(sm0), Some(mb)) = (receive, &mut self.mailbox)
+            && sm0.covers_last(a, b)
+        {
+            mb.receive_full = true;
+            self.sync_mailbox_status();
+            self.serve_mailbox();
+        }
+        true
+    }
+
+    /// Sync manager `n`'s area if the slave has a mailbox, `n` is 0 or 1, the master enabled
+    /// it in mailbox mode and the slave is in PRE-OP or above.
+    fn mailbox_area(&self, n: usize) -> Option<Area> {
+        self.mailbox.as_ref()?;
+        let state = self.al_status() & 0x0F;
+        if n > 1 || !matches!(state, al::PRE_OP | al::SAFE_OP | al::OP) {
+            return None;
+        }
+        let at = usize::from(reg::SM0) + 8 * n;
+        let start = usize::from(u16::from_le_bytes([self.mem[at], self.mem[at + 1]]));
+        let len = usize::from(u16::from_le_bytes([self.mem[at + 2], self.mem[at + 3]]));
+        let mailbox_mode = self.mem[at + 4] & 0x03 == 0x02;
+        let enabled = self.mem[at + 6] & 1 == 1;
+        (mailbox_mode && enabled && len > 0 && len <= MAX_MAILBOX && start + len <= MEM_BYTES)
+            .then_some(Area { start, len })
+    }
+
+    /// Mirrors the full flags into the SM status registers (bit 3).
+    fn sync_mailbox_status(&mut self) {
+        let Some(mb) = &self.mailbox else {
+            return;
+        };
+        let (r, s) = (mb.receive_full, mb.send_full);
+        for (n, full) in [(0usize, r), (1, s)] {
+            let at = usize::from(reg::SM0) + 8 * n + 5;
+            self.mem[at] = (self.mem[at] & !SM_STATUS_FULL) | if full { SM_STATUS_FULL } else { 0 };
+        }
+    }
+
+    /// The slave's side: a full write mailbox is answered into a free read mailbox.
+    fn serve_mailbox(&mut self) {
+        let (Some(sm0), Some(sm1)) = (self.mailbox_area(0), self.mailbox_area(1)) else {
+            return;
+        };
+        let state = self.al_status() & 0x0F;
+        let Some(mb) = &mut self.mailbox else {
+            return;
+        };
+        if !mb.receive_full || mb.send_full {
+            return;
+        }
+        let mut request = [0u8; MAX_MAILBOX];
+        request[..sm0.len].copy_from_slice(&self.mem[sm0.start..sm0.end()]);
+        mb.receive_full = false;
+        let reply = &mut self.mem[sm1.start..sm1.end()];
+        if mb.coe.handle(&request[..sm0.len], reply, state) {
+            mb.last[..sm1.len].copy_from_slice(reply);
+            mb.last_len = sm1.len;
+            mb.send_full = true;
+            mb.answered += 1;
+        }
+        self.sync_mailbox_status();
+    }
+
+    /// A repeat request: the last answer in the read mailbox again, and the acknowledge.
+    fn repeat_mailbox(&mut self) {
+        let ack_at = usize::from(reg::SM0) + 8 + 7;
+        let request = self.mem[usize::from(reg::SM0) + 8 + 6] & SM_REPEAT;
+        self.mem[ack_at] = (self.mem[ack_at] & !SM_REPEAT) | request;
+        let Some(sm1) = self.mailbox_area(1) else {
+            return;
+        };
+        let Some(mb) = &mut self.mailbox else {
+            return;
+        };
+        if mb.last_len == sm1.len {
+            self.mem[sm1.start..sm1.end()].copy_from_slice(&mb.last[..sm1.len]);
+            mb.send_full = true;
+        }
+        self.sync_mailbox_status();
+    }
+
+    /// Drops any mailbox content (back in INIT).
+    fn reset_mailbox(&mut self) {
+        if let Some(mb) = &mut self.mailbox {
+            mb.receive_full = false;
+            mb.send_full = false;
+            mb.last_len = 0;
+        }
+        self.sync_mailbox_status();
     }
 
     /// A logical command over `[logical, logical + data.len())` at bus time `now_ns`: input
@@ -283,11 +488,18 @@ impl Esc {
             (_, r) if r < current => false,
             _ => return self.fail(current, al_code::INVALID_STATE_CHANGE),
         };
+        if up && requested == al::PRE_OP && !self.mailbox_configured() {
+            return self.fail(current, al_code::INVALID_MAILBOX_CONFIG);
+        }
         if up
             && requested == al::SAFE_OP
             && let Some(code) = self.sm_mismatch()
         {
             return self.fail(current, code);
+        }
+        if requested == al::INIT {
+            self.put_u8(reg::AL_STATUS, al::INIT);
+            self.reset_mailbox();
         }
         if requested == al::OP {
             self.last_output_ns = None;
@@ -296,9 +508,28 @@ impl Esc {
         self.put_u16(reg::AL_STATUS_CODE, 0);
     }
 
-    /// The AL status code if the master's sync manager set-up differs from the SII's.
+    /// Whether SM0 and SM1 are the SII's mailboxes, enabled, in mailbox mode (always true
+    /// for a slave without a mailbox).
+    fn mailbox_configured(&self) -> bool {
+        let Some(m) = self.spec.mailbox else {
+            return true;
+        };
+        [(0usize, m.receive), (1, m.send)]
+            .iter()
+            .all(|&(n, (start, len))| {
+                let at = usize::from(reg::SM0) + 8 * n;
+                u16::from_le_bytes([self.mem[at], self.mem[at + 1]]) == start
+                    && u16::from_le_bytes([self.mem[at + 2], self.mem[at + 3]]) == len
+                    && self.mem[at + 4] & 0x03 == 0x02
+                    && self.mem[at + 6] & 1 == 1
+            })
+    }
+
+    /// The AL status code if the master's sync manager set-up differs from the SII's (or,
+    /// with CoE, from the configured mapping, which must be the process image's layout).
     fn sm_mismatch(&self) -> Option<u16> {
-        let check = |sm: Option<usize>, p: Option<super::sii::ProcessSm>| {
+        let coe = self.mailbox.as_ref().map(|m| m.coe.od());
+        let check = |sm: Option<usize>, p: Option<super::sii::ProcessSm>, kind| {
             let (Some(n), Some(p)) = (sm, p) else {
                 return true;
             };
@@ -306,12 +537,17 @@ impl Esc {
             let start = u16::from_le_bytes([self.mem[at], self.mem[at + 1]]);
             let len = u16::from_le_bytes([self.mem[at + 2], self.mem[at + 3]]);
             let enabled = self.mem[at + 6] & 1 == 1;
-            start == p.start && len == p.bytes() && enabled
+            let mapped = match coe {
+                Some(od) => od.is_image_layout(kind) && u32::from(len) * 8 == od.process_bits(kind),
+                None => true,
+            };
+            start == p.start && len == p.bytes() && enabled && mapped
         };
-        if !check(self.spec.output_sm(), self.spec.outputs) {
+        use hal::canopen::od::PdoKind;
+        if !check(self.spec.output_sm(), self.spec.outputs, PdoKind::Rx) {
             return Some(al_code::INVALID_OUTPUT_CONFIG);
         }
-        if !check(self.spec.input_sm(), self.spec.inputs) {
+        if !check(self.spec.input_sm(), self.spec.inputs, PdoKind::Tx) {
             return Some(al_code::INVALID_INPUT_CONFIG);
         }
         None
@@ -357,8 +593,10 @@ impl Esc {
 
 /// Whether a master may write the byte at `a`: not the identity registers, DL status, AL
 /// status and code, or the watchdog status.
+/// Neither may it write a sync manager's status (0x0805 + 8n) or PDI control (0x0807 + 8n).
 fn writable(a: usize) -> bool {
-    !matches!(a, 0x0000..=0x000F | 0x0110..=0x0111 | 0x0130..=0x0135 | 0x0440..=0x0441)
+    let sm_ro = (0x0800..0x0880).contains(&a) && matches!(a % 8, 5 | 7);
+    !sm_ro && !matches!(a, 0x0000..=0x000F | 0x0110..=0x0111 | 0x0130..=0x0135 | 0x0440..=0x0441)
 }
 
 #[cfg(test)]
@@ -370,9 +608,102 @@ mod tests {
         Esc::new(crate::ethercat::drive_spec(), true)
     }
 
+    /// SM0/SM1 as the drive's SII mailboxes, as SOEM writes them (one datagram, INIT).
+    fn program_mailbox(e: &mut Esc) {
+        assert!(e.write(
+            reg::SM0,
+            &[
+                0x00, 0x18, 128, 0, 0x26, 0, 1, 0, 0x80, 0x18, 128, 0, 0x22, 0, 1, 0
+            ]
+        ));
+    }
+
     fn program_sms(e: &mut Esc) {
-        e.write(reg::SM0, &[0x00, 0x10, 8, 0, 0x64, 0, 1, 0]);
-        e.write(reg::SM0 + 8, &[0x00, 0x11, 14, 0, 0x20, 0, 1, 0]);
+        e.write(reg::SM0 + 16, &[0x00, 0x10, 8, 0, 0x64, 0, 1, 0]);
+        e.write(reg::SM0 + 24, &[0x00, 0x11, 14, 0, 0x20, 0, 1, 0]);
+    }
+
+    fn sm_status(e: &mut Esc, n: u16) -> u8 {
+        let mut b = [0u8];
+        assert!(e.read(reg::SM0 + 8 * n + 5, &mut b));
+        b[0]
+    }
+
+    #[test]
+    fn the_mailbox_fills_answers_and_frees_as_etg_1000_4_has_it() {
+        use hal::ethercat::coe::{self, CoeService};
+        let mut e = drive();
+        program_mailbox(&mut e);
+        let mut req = [0u8; 128];
+        coe::encode(
+            &mut req,
+            1,
+            CoeService::SdoRequest,
+            &[0x40, 0x18, 0x10, 0x02, 0, 0, 0, 0],
+        )
+        .expect("fits");
+        // In INIT the areas are plain memory: nothing is answered.
+        assert!(e.write(0x1800, &req));
+        assert_eq!(sm_status(&mut e, 1) & SM_STATUS_FULL, 0);
+        e.write(reg::AL_CONTROL, &[al::PRE_OP, 0]);
+        assert_eq!(e.al_status(), al::PRE_OP);
+        let mut reply = [0u8; 128];
+        assert!(
+            !e.read(0x1880, &mut reply),
+            "an empty read mailbox is not readable"
+        );
+        // A write that stops short of SM0's last byte does not fill it.
+        assert!(e.write(0x1800, &req[..64]));
+        assert_eq!(sm_status(&mut e, 0) & SM_STATUS_FULL, 0);
+        assert!(e.write(0x1800, &req));
+        assert_eq!(
+            sm_status(&mut e, 1) & SM_STATUS_FULL,
+            SM_STATUS_FULL,
+            "answered"
+        );
+        assert_eq!(sm_status(&mut e, 0) & SM_STATUS_FULL, 0, "consumed");
+        // The next request waits in SM0 while SM1 holds the answer: SM0 full, no more
+        // writes accepted.
+        assert!(e.write(0x1800, &req));
+        assert_eq!(sm_status(&mut e, 0) & SM_STATUS_FULL, SM_STATUS_FULL);
+        assert!(
+            !e.write(0x1800, &req),
+            "a full write mailbox refuses a write"
+        );
+        assert!(
+            !e.write(0x1880, &req),
+            "the read mailbox is not the master's to write"
+        );
+        assert!(e.read(0x1880, &mut reply));
+        let m = coe::decode(&reply).expect("CoE");
+        assert_eq!(m.coe.service, CoeService::SdoResponse);
+        assert_eq!(m.payload[..4], [0x43, 0x18, 0x10, 0x02]);
+        assert_eq!(
+            m.payload[4..8],
+            SlaveIdentity::SIM_DRIVE.product_code.to_le_bytes()
+        );
+        // Reading SM1's last byte freed it and the waiting request was answered.
+        assert_eq!(sm_status(&mut e, 0) & SM_STATUS_FULL, 0);
+        assert_eq!(sm_status(&mut e, 1) & SM_STATUS_FULL, SM_STATUS_FULL);
+        assert!(e.read(0x1880, &mut reply));
+        assert_eq!(e.mailbox_answers(), 2);
+        // A lost read: the repeat request puts the answer back and is acknowledged.
+        assert!(!e.read(0x1880, &mut reply));
+        e.write(reg::SM0 + 8 + 6, &[0x01 | SM_REPEAT]);
+        assert_eq!(sm_status(&mut e, 1) & SM_STATUS_FULL, SM_STATUS_FULL);
+        let mut ack = [0u8];
+        e.read(reg::SM0 + 8 + 7, &mut ack);
+        assert_eq!(ack[0] & SM_REPEAT, SM_REPEAT);
+        let mut again = [0u8; 128];
+        assert!(e.read(0x1880, &mut again));
+        assert_eq!(again, reply);
+        // Status registers are the ESC's: a master's write leaves them.
+        e.write(reg::SM0 + 5, &[0xFF]);
+        assert_eq!(sm_status(&mut e, 0) & SM_STATUS_FULL, 0);
+        // Back in INIT the mailbox is dropped.
+        assert!(e.write(0x1800, &req));
+        e.write(reg::AL_CONTROL, &[al::INIT, 0]);
+        assert_eq!(sm_status(&mut e, 1) & SM_STATUS_FULL, 0);
     }
 
     #[test]
@@ -414,6 +745,14 @@ mod tests {
             "an error waits for its ack"
         );
         e.write(reg::AL_CONTROL, &[al::PRE_OP | al::ERROR, 0]);
+        assert_eq!(
+            e.al_status(),
+            al::INIT | al::ERROR,
+            "the mailbox sync managers are not set up"
+        );
+        assert_eq!(e.al_status_code(), al_code::INVALID_MAILBOX_CONFIG);
+        program_mailbox(&mut e);
+        e.write(reg::AL_CONTROL, &[al::PRE_OP | al::ERROR, 0]);
         assert_eq!(e.al_status(), al::PRE_OP);
         e.write(reg::AL_CONTROL, &[al::SAFE_OP, 0]);
         assert_eq!(
@@ -437,6 +776,7 @@ mod tests {
     #[test]
     fn fmmus_map_logical_ranges_and_the_watchdog_drops_to_safe_op() {
         let mut e = drive();
+        program_mailbox(&mut e);
         program_sms(&mut e);
         // FMMU0: logical 0..8 -> 0x1000, write; FMMU1: logical 8..22 <- 0x1100, read.
         e.write(

@@ -17,14 +17,25 @@
 //! is in OP: in SAFE-OP a drive ignores them, so the world sees no fresh outputs and its
 //! drives' own watchdog acts. [`Segment::tick`] runs each slave's SM watchdog.
 //!
-//! Not emulated: mailboxes (CoE, so no SDOs), distributed clocks, bit-granular FMMUs,
-//! redundancy, and frames of other EtherTypes (passed on unanswered).
+//! The drives have a mailbox with CoE ([`coe`]): SM0/SM1 mailbox sync managers, an object
+//! dictionary (identity, name, modes, PDO mapping and assignment) and an SDO server, so a
+//! master reads their PDO mapping over CoE and can read and write their objects in PRE-OP
+//! and above. [`DriveDefaults::Vendor`] gives drives whose power-on TxPDO differs from
+//! `hal::ethercat`'s layout, as a real drive's does; `hal`'s master does not remap PDOs yet
+//! and refuses such a line, so the default is the layout it expects. The sensors have no
+//! mailbox.
+//!
+//! Not emulated: mailbox protocols other than CoE SDOs (no SDO information, emergency,
+//! complete access, FoE, EoE), distributed clocks, bit-granular FMMUs, redundancy, and frames
+//! of other EtherTypes (passed on unanswered).
 
+pub mod coe;
 pub mod esc;
 pub mod netns;
 pub mod sii;
 pub mod socket;
 
+pub use coe::DriveDefaults;
 use esc::{Esc, Touched};
 use hal::ethercat::{
     DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, FT_TXPDO,
@@ -32,7 +43,7 @@ use hal::ethercat::{
 };
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION};
-use sii::{ProcessSm, SlaveSpec};
+use sii::{MailboxSpec, ProcessSm, SlaveSpec};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -44,6 +55,10 @@ const DATAGRAM_HEADER: usize = 10;
 /// Where each device's PDOs sit in its slave's process RAM.
 const OUTPUTS_AT: u16 = 0x1000;
 const INPUTS_AT: u16 = 0x1100;
+/// A drive's mailboxes: SM0 (master to drive) and SM1 (drive to master), 128 bytes each.
+const MBX_RECEIVE_AT: u16 = 0x1800;
+const MBX_SEND_AT: u16 = 0x1880;
+const MBX_BYTES: u16 = 128;
 
 /// Datagram commands (ETG.1000.4 table 12).
 mod cmd {
@@ -63,12 +78,34 @@ mod cmd {
     pub const FRMW: u8 = 14;
 }
 
-/// The simulator's joint drive as a slave.
+/// The simulator's joint drive as a slave, with `hal::ethercat`'s layout as its power-on
+/// mapping.
 pub fn drive_spec() -> SlaveSpec {
+    drive_spec_with(DriveDefaults::HalLayout)
+}
+
+/// The simulator's joint drive with the power-on PDO mapping `defaults`.
+pub fn drive_spec_with(defaults: DriveDefaults) -> SlaveSpec {
+    let name = "vservo sim CiA402 drive";
+    let (rxpdo, txpdo) = defaults.pdos();
     SlaveSpec {
         identity: SlaveIdentity::SIM_DRIVE,
         revision: 1,
-        name: "vservo sim CiA402 drive",
+        name,
+        mailbox: Some(MailboxSpec {
+            receive: (MBX_RECEIVE_AT, MBX_BYTES),
+            send: (MBX_SEND_AT, MBX_BYTES),
+            coe: coe::CoeSpec {
+                identity: SlaveIdentity::SIM_DRIVE,
+                revision: 1,
+                serial: 0,
+                name,
+                rxpdo,
+                txpdo,
+                image_rxpdo: DRIVE_RXPDO,
+                image_txpdo: DRIVE_TXPDO,
+            },
+        }),
         outputs: Some(ProcessSm {
             start: OUTPUTS_AT,
             pdo: DRIVE_RXPDO,
@@ -86,6 +123,7 @@ pub fn ft_spec() -> SlaveSpec {
         identity: SlaveIdentity::SIM_FT,
         revision: 1,
         name: "vservo sim F/T sensor",
+        mailbox: None,
         outputs: None,
         inputs: Some(ProcessSm {
             start: INPUTS_AT,
@@ -158,7 +196,11 @@ impl Segment {
         for (a, arm) in drives.iter_mut().enumerate() {
             for (j, p) in arm.iter_mut().enumerate() {
                 *p = a * NUM_JOINTS + j;
-                slaves.push(Esc::new(drive_spec(), !with_sensors && *p + 1 == n));
+                let mut spec = drive_spec();
+                if let Some(m) = &mut spec.mailbox {
+                    m.coe.serial = *p as u32 + 1;
+                }
+                slaves.push(Esc::new(spec, !with_sensors && *p + 1 == n));
             }
         }
         let fts = with_sensors.then(|| {
@@ -178,6 +220,22 @@ impl Segment {
             seq: 0,
             stats: SegmentStats::default(),
         }
+    }
+
+    /// The line with every drive's power-on PDO mapping `defaults` (the drives at power-on:
+    /// call before a master opens the line). Each drive's serial number (0x1018:04) is its
+    /// position, 1-based.
+    #[must_use]
+    pub fn with_drive_defaults(mut self, defaults: DriveDefaults) -> Self {
+        let n = self.slaves.len();
+        for &p in self.drives.iter().flatten() {
+            let mut spec = drive_spec_with(defaults);
+            if let Some(m) = &mut spec.mailbox {
+                m.coe.serial = p as u32 + 1;
+            }
+            self.slaves[p] = Esc::new(spec, p + 1 == n);
+        }
+        self
     }
 
     /// The slaves, in wire order.
@@ -291,8 +349,9 @@ impl Segment {
             }
             cmd::BWR => {
                 for s in &mut self.slaves {
-                    s.write(ado, data);
-                    *wkc = wkc.wrapping_add(1);
+                    if s.write(ado, data) {
+                        *wkc = wkc.wrapping_add(1);
+                    }
                 }
                 adp.wrapping_add(n)
             }
@@ -375,34 +434,33 @@ impl Segment {
     }
 }
 
-/// A physical-address command on one slave; `me` says whether it is the addressed one.
+/// A physical-address command on one slave; `me` says whether it is the addressed one. The
+/// working counter counts what the slave accepted (a mailbox can refuse, [`esc`]).
 fn physical(s: &mut Esc, command: u8, me: bool, ado: u16, data: &mut [u8], wkc: &mut u16) {
+    let count = |wkc: &mut u16, accepted: bool, by: u16| {
+        if accepted {
+            *wkc = wkc.wrapping_add(by);
+        }
+    };
     match command {
-        cmd::APRD | cmd::FPRD if me => {
-            s.read(ado, data);
-            *wkc = wkc.wrapping_add(1);
-        }
-        cmd::APWR | cmd::FPWR if me => {
-            s.write(ado, data);
-            *wkc = wkc.wrapping_add(1);
-        }
+        cmd::APRD | cmd::FPRD if me => count(wkc, s.read(ado, data), 1),
+        cmd::APWR | cmd::FPWR if me => count(wkc, s.write(ado, data), 1),
         cmd::APRW | cmd::FPRW if me => {
             // A datagram's data is at most 1486 bytes (one Ethernet frame).
             let mut sent = [0u8; 1536];
             let n = data.len().min(sent.len());
             sent[..n].copy_from_slice(&data[..n]);
-            s.read(ado, data);
-            s.write(ado, &sent[..n]);
-            *wkc = wkc.wrapping_add(3);
+            count(wkc, s.read(ado, data), 1);
+            count(wkc, s.write(ado, &sent[..n]), 2);
         }
         // Read-multiple-write: the addressed slave reads, every other one writes.
         cmd::ARMW | cmd::FRMW => {
-            if me {
-                s.read(ado, data);
+            let accepted = if me {
+                s.read(ado, data)
             } else {
-                s.write(ado, data);
-            }
-            *wkc = wkc.wrapping_add(1);
+                s.write(ado, data)
+            };
+            count(wkc, accepted, 1);
         }
         _ => {}
     }
