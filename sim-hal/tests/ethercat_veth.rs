@@ -5,7 +5,10 @@
 //! their SII, maps their PDOs, brings them to OP and cycles process data at 1 kHz while the
 //! simulated world steps behind the emulator. One test runs the drives alone on the line and
 //! the sensors on a simulated CAN bus (`hal::can::CanFt`), as a cell with CAN sensors does. Needs root (network namespaces, raw sockets)
-//! and `ip` from iproute2; without them each test says why and passes without running.
+//! and `ip` from iproute2; without them each test says why and passes without running, unless
+//! `VSERVO_REQUIRE_ETHERCAT=1` makes that a failure. The drives have CoE mailboxes: the
+//! master sizes their process data from their mapping objects over SDO
+//! (`tests/ethercat_coe.rs` tests the SDOs themselves).
 
 use hal::can::{CanFt, CanFtConfig, ati};
 use hal::cell::{ArmId, Cell, CellError};
@@ -107,6 +110,10 @@ fn netns_or_skip(tag: &str) -> Option<Arc<VethNetns>> {
     match VethNetns::create(tag) {
         Ok(ns) => Some(Arc::new(ns)),
         Err(why) => {
+            assert!(
+                std::env::var("VSERVO_REQUIRE_ETHERCAT").as_deref() != Ok("1"),
+                "VSERVO_REQUIRE_ETHERCAT=1 but no network namespace with a veth pair: {why}"
+            );
             eprintln!(
                 "skipped: no network namespace with a veth pair here ({why}); run as root with iproute2"
             );
