@@ -26,6 +26,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 const NAME: &str = "vservo sim CiA402 drive";
+const TAG: &str = "arm A joint 2, left.";
 
 fn required() -> bool {
     std::env::var("VSERVO_REQUIRE_ETHERCAT").is_ok_and(|v| v == "1")
@@ -163,6 +164,20 @@ fn soem_reads_and_writes_the_drives_objects_over_coe() {
         let mut b1 = [0u8; 1];
         let mode = soem_read(&mut ctx, 3, 0x6060, 0, &mut b1).expect("0x6060");
         let display = soem_read(&mut ctx, 3, 0x6061, 0, &mut b1).expect("0x6061");
+        // A 20-byte string: SOEM sends a CoE normal download with the data in the first
+        // mailbox; read back in segments.
+        let wkc = ctx.sdo_write(2, 0x2000, 0, false, TAG.as_bytes(), TIMEOUT);
+        assert!(wkc > 0, "0x2000 write: {}", pop_errors(&mut ctx));
+        let tag = soem_read(&mut ctx, 2, 0x2000, 0, &mut b64).expect("0x2000");
+        assert_eq!(tag, TAG.as_bytes());
+        let long = [b'x'; 40];
+        let wkc = ctx.sdo_write(2, 0x2000, 0, false, &long, TIMEOUT);
+        assert!(wkc <= 0, "40 bytes do not fit the tag");
+        let too_long = pop_errors(&mut ctx);
+        assert_eq!(
+            too_long,
+            "SDO abort 0x06070012 data type does not match, length of service parameter too high"
+        );
         let missing = soem_read(&mut ctx, 1, 0x2345, 0, &mut b4).expect_err("no such object");
         let missing_sub = soem_read(&mut ctx, 1, 0x1018, 9, &mut b4).expect_err("no such subindex");
         let wkc = ctx.sdo_write(1, 0x1018, 1, false, &[1, 2, 3, 4], TIMEOUT);
@@ -387,6 +402,10 @@ fn the_hal_sdo_client_reads_and_writes_the_emulated_drive_through_segment_proces
     );
     line.download(&mut c, 0x6060, 0, &[8]).expect("mode CSP");
     assert_eq!(line.upload(&mut c, 0x6061, 0).expect("display"), [8]);
+    // A segmented download (7-byte segments, toggling), then read back.
+    line.download(&mut c, 0x2000, 0, TAG.as_bytes())
+        .expect("segmented download");
+    assert_eq!(line.upload(&mut c, 0x2000, 0).expect("tag"), TAG.as_bytes());
     // A segmented download to a read-only string is refused at its initiate frame.
     let e = line
         .download(&mut c, 0x1008, 0, b"a new name")

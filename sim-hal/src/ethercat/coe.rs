@@ -12,6 +12,7 @@
 //! | 0x1008 | device name (the SII name; longer than 7 bytes: a segmented upload) | const |
 //! | 0x1009, 0x100A | hardware, software version strings | const |
 //! | 0x1018:1..=4 | identity: vendor, product, revision, serial | const |
+//! | 0x2000 | user tag, a VISIBLE_STRING of at most [`USER_TAG_BYTES`] (empty at power-on) | rw |
 //! | 0x1600, 0x1A00 | RxPDO and TxPDO mapping (sub 0: count, 1..: `0xIIIISSLL`) | rw in PRE-OP |
 //! | 0x1C00:1..=4 | sync manager types 1, 2, 3, 4 (mailbox out, in, outputs, inputs) | const |
 //! | 0x1C12, 0x1C13 | RxPDO and TxPDO assignment of SM2, SM3 | rw in PRE-OP |
@@ -35,6 +36,9 @@ use hal::canopen::od::{
 use hal::canopen::sdo::{AbortCode, SdoServer};
 use hal::ethercat::coe::{self, CoeService, MAILBOX_HEADER, MailboxHeader, mailbox_type};
 use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, Pdo, PdoEntry, SlaveIdentity, data_type};
+
+/// The most bytes of the drive's user tag (0x2000).
+pub const USER_TAG_BYTES: usize = 32;
 
 /// The most bits one PDO of the emulated drive maps.
 pub const MAX_PDO_BITS: u32 = 8 * 64;
@@ -207,6 +211,12 @@ impl DriveOd {
         text(&mut t, 0x1008, spec.name);
         text(&mut t, 0x1009, "sim-1");
         text(&mut t, 0x100A, env!("CARGO_PKG_VERSION"));
+        t.insert(
+            ObjectAddr::new(0x2000, 0),
+            Access::ReadWrite,
+            Value::VisibleString(""),
+            USER_TAG_BYTES,
+        );
         for (kind, pdo) in [(PdoKind::Rx, spec.rxpdo), (PdoKind::Tx, spec.txpdo)] {
             let index = mapping_object(kind);
             let m = PdoMapping::of(&pdo);
