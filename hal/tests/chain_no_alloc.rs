@@ -2,65 +2,22 @@
 //! global allocator around many calls of everything a controller cycle would call on it.
 //! The description is read (and allocates) before counting starts.
 //!
-//! Only the measuring thread counts (the pattern of sim-hal's `arm_no_alloc` test): the test
-//! harness's own threads allocate at moments that load decides.
+//! Only the measuring thread counts (`hal::alloc_count`): the test harness's own threads
+//! allocate at moments that load decides.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell as StdCell;
 use std::hint::black_box;
 
+use hal::alloc_count::allocations_during;
 use hal::robot::{LoadOptions, RobotDescription, VS068_URDF};
 
-struct Counting;
-
-thread_local! {
-    static COUNT_ON: StdCell<bool> = const { StdCell::new(false) };
-    static COUNT: StdCell<u64> = const { StdCell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the allocator may run during thread teardown.
-    let _ = COUNT_ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator unchanged; the bookkeeping touches only
-// const-initialised thread-locals, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: hal::alloc_count::Counting = hal::alloc_count::Counting;
 
-/// Allocations made by `f` on this thread.
+/// Allocations made by `f` on this thread, and its result.
 fn count<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    COUNT.with(|c| c.set(0));
-    COUNT_ON.with(|on| on.set(true));
-    let r = f();
-    COUNT_ON.with(|on| on.set(false));
-    (COUNT.with(StdCell::get), r)
+    let mut r = None;
+    let n = allocations_during(|| r = Some(f()));
+    (n, r.expect("f ran"))
 }
 
 #[test]
