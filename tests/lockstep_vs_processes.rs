@@ -8,7 +8,12 @@
 //! bit-identical (the camera's ticks, perception's latency and the loop's wake-ups fall where
 //! the machine puts them), so the two runs of a seed agree when each arm's final error differs
 //! by at most [`TOL_MM`] in the table plane and [`TOL_DEG`] about z, the benchmark's own success
-//! tolerance, and they started from the same perturbation to within the same amounts.
+//! tolerance, and they started from the same perturbation to within the same amounts. The
+//! real-time run servos for [`REALTIME_WINDOW_S`], twice the benchmark's 7 s: on a loaded machine
+//! perception's corrections arrive late, the controller holds until fresh ones come (its stale
+//! rule), and the run reaches the same settled state later; the comparison is of where each run
+//! settles, not of how fast. A failure prints how long the controller held and perception's
+//! inference time, so a starved machine is told apart from a driver that differs.
 
 mod common;
 
@@ -18,6 +23,8 @@ const TOL_MM: f64 = 0.5;
 const TOL_DEG: f64 = 0.5;
 /// Episodes `0..EPISODES` of `bench servo --seed 0` have seeds `0..EPISODES`.
 const EPISODES: u64 = 2;
+/// The real-time run's servo window, s.
+const REALTIME_WINDOW_S: f64 = 14.0;
 
 fn f(v: &serde_json::Value, what: &str) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("{what}: {v}"))
@@ -46,13 +53,8 @@ fn lockstep_and_real_processes_end_the_same_episodes_alike() {
     for seed in 0..EPISODES {
         let out = dir.join(format!("demo{seed}"));
         let output = Command::new(env!("CARGO_BIN_EXE_vservo"))
-            .args([
-                "demo",
-                "--full-window",
-                "--seed",
-                &seed.to_string(),
-                "--out",
-            ])
+            .args(["demo", "--full-window", "--seed", &seed.to_string()])
+            .args(["--timeout", &REALTIME_WINDOW_S.to_string(), "--out"])
             .arg(&out)
             .output()
             .expect("vservo runs");
@@ -67,6 +69,13 @@ fn lockstep_and_real_processes_end_the_same_episodes_alike() {
         let demo: serde_json::Value = serde_json::from_str(&text).expect("summary.json parses");
         let ls = &episodes[seed as usize];
         assert_eq!(ls["seed"].as_u64(), Some(seed), "{ls}");
+        lines.push(format!(
+            "seed {seed}, real time: held {:.2} of {:.2} s, inference p50 {:.1} ms, {} overruns",
+            f(&demo["holding_s"], "holding_s"),
+            f(&demo["servo_time_s"], "servo_time_s"),
+            demo["inference_ms"]["median"].as_f64().unwrap_or(f64::NAN),
+            demo["controller_overruns"]
+        ));
         for arm in 0..2 {
             let d = &demo["arms"][arm];
             let planar = |e: &serde_json::Value, what: &str| {

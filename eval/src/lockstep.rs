@@ -27,11 +27,10 @@ use ipc_types::{
 use perception::node::Node;
 use rt_controller::controller::{CycleInputs, CycleOutputs};
 use rt_controller::hal_io::HalCell;
-use rt_controller::runner::{CycleHook, NoMessages, RunLimits, Runner, SimClock};
+use rt_controller::runner::{CycleHook, NoMessages, Runner, SimClock};
 use sim_hal::camera::Camera;
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::World;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use crate::images;
@@ -268,14 +267,7 @@ impl CycleHook<Cell> for Perception {
 
 /// Runs `cycles` control cycles.
 pub fn run_cycles(r: &mut LockstepRunner, cycles: u64) {
-    let stop = AtomicBool::new(false);
-    r.run(
-        &RunLimits {
-            max_cycles: cycles,
-            ..RunLimits::default()
-        },
-        &stop,
-    );
+    r.run_cycles(cycles);
 }
 
 /// Sends `cmd` and runs `cycles` cycles (at least one); returns the controller's reply.

@@ -50,9 +50,11 @@ fn bench(c: &mut Criterion) {
     let cam: Vec<u8> = (0..p.source_width * p.source_height)
         .map(|i| (i * 13 % 253) as u8)
         .collect();
-    net.set_target(&Frame::new(w, h, &img)).expect("target");
     let poses = net.spec().poses.reference;
     let forces = [[0.0; 6]; 2];
+    // The shipped model takes the wrench at the target's capture too (spec target_ft).
+    net.set_target_with_forces(&Frame::new(w, h, &img), &forces)
+        .expect("target");
     let mut pre = Preprocessor::new(&p, &net.spec().image, net.spec().roi_mask());
     let mut out = vec![0f32; w * h];
     let camf = Frame::new(p.source_width, p.source_height, &cam);

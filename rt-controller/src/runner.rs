@@ -233,15 +233,20 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
     /// cycle ran).
     pub fn command(&mut self, cmd: OperatorCommand) -> Option<CommandReply> {
         self.send(cmd);
+        self.run_cycles(1);
+        self.take_reply()
+    }
+
+    /// Runs `cycles` cycles (or until a completed shutdown), with the default status rate.
+    pub fn run_cycles(&mut self, cycles: u64) {
         let stop = AtomicBool::new(false);
         self.run(
             &RunLimits {
-                max_cycles: 1,
+                max_cycles: cycles,
                 ..RunLimits::default()
             },
             &stop,
         );
-        self.take_reply()
     }
 
     /// Runs until `limits`, `stop` or a completed shutdown. Nothing in here allocates.

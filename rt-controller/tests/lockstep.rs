@@ -4,8 +4,6 @@
 //! - with a perfect correction (the simulator's true pose error), both arms reach r* from
 //!   anywhere in the task space to within 0.05 mm and 0.05 deg.
 
-use std::sync::atomic::AtomicBool;
-
 use hal::alloc_count::allocations_during;
 use hal::cell::ArmId;
 use hal::kinematics::{IkOptions, reference};
@@ -17,9 +15,7 @@ use rt_controller::config::{Config, Params};
 use rt_controller::controller::{Controller, CycleInputs};
 use rt_controller::hal_io::HalCell;
 use rt_controller::kinematics::{PoseVec, coord_add, coord_delta};
-use rt_controller::runner::{
-    CellIo, CycleHook, MessageIo, NoMessages, RunLimits, Runner, SimClock,
-};
+use rt_controller::runner::{CellIo, CycleHook, MessageIo, NoMessages, Runner, SimClock};
 use sim_hal::contact::SpringContact;
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
@@ -127,14 +123,7 @@ fn run_for<C: Clock2, K: CellIo, M: MessageIo, H: CycleHook<K>>(
     r: &mut Runner<C, K, M, H>,
     cycles: u64,
 ) {
-    let stop = AtomicBool::new(false);
-    r.run(
-        &RunLimits {
-            max_cycles: cycles,
-            ..RunLimits::default()
-        },
-        &stop,
-    );
+    r.run_cycles(cycles);
 }
 
 /// The runner's clock bound, spelled once.

@@ -130,7 +130,13 @@ fn cloth_state_is_written_beside_unchanged_images() {
     assert!(!plain.join("cloth_target.f32").exists());
     let labels = std::fs::read_to_string(with.join("labels.json")).expect("labels");
     let particles = 41 * 41;
-    assert!(labels.contains(&format!("\"cloth_state\":{{\"particles\":{particles}")));
+    let doc: serde_json::Value = serde_json::from_str(&labels).expect("labels.json parses");
+    assert_eq!(
+        doc["meta"]["cloth_state"]["particles"].as_u64(),
+        Some(particles as u64),
+        "{}",
+        doc["meta"]
+    );
     let read = |name: &str| -> Vec<f32> {
         std::fs::read(with.join(name))
             .expect("read")
