@@ -80,11 +80,6 @@ impl Hold {
     pub fn converged_at_s(&self) -> Option<f64> {
         self.converged_at_s
     }
-
-    /// Whether the run is within tolerance since some time.
-    pub fn holding_since_s(&self) -> Option<f64> {
-        self.since_s
-    }
 }
 
 #[cfg(test)]

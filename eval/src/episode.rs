@@ -25,7 +25,7 @@ use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 
 use crate::criterion::{self, HOLD_S, Hold, WINDOW_S};
-use crate::lockstep::{LockstepRunner, Perceiver, Perception, command, run_cycles};
+use crate::lockstep::{LockstepRunner, Perceiver, Perception, command};
 use crate::perturbation::{
     MAX_PERTURBATION_DRAWS, PERTURB_S, Scenario, SlippedPerturbation, perturbation_draw,
     perturbed_goals,
@@ -275,7 +275,7 @@ fn arm_and_capture(
         hook,
     );
     let zero = [Pose::default(); NUM_ARMS];
-    run_cycles(&mut r, 2);
+    r.run_cycles(2);
     // Enable (the drives take a few cycles per CiA 402 step), then let the cloth settle.
     let reply = command(
         &mut r,
@@ -336,7 +336,7 @@ fn perturb(r: &mut LockstepRunner, moves: &[[f64; 3]; NUM_ARMS], seed: u64) -> a
     while t < (PERTURB_S * 1e3) as u64
         && !(0..NUM_ARMS).all(|a| r.controller.laws().pbvs.settled(a))
     {
-        run_cycles(r, check_every);
+        r.run_cycles(check_every);
         t += check_every;
     }
     command(
@@ -427,7 +427,7 @@ pub fn run(
         if k >= steps {
             break;
         }
-        run_cycles(&mut r, check_every);
+        r.run_cycles(check_every);
         if k == 0 {
             match r.take_reply() {
                 Some(reply) if reply.accepted == 1 => {}

@@ -265,11 +265,6 @@ impl CycleHook<Cell> for Perception {
     }
 }
 
-/// Runs `cycles` control cycles.
-pub fn run_cycles(r: &mut LockstepRunner, cycles: u64) {
-    r.run_cycles(cycles);
-}
-
 /// Sends `cmd` and runs `cycles` cycles (at least one); returns the controller's reply.
 ///
 /// # Errors
@@ -280,7 +275,7 @@ pub fn command(
     cycles: u64,
 ) -> Result<CommandReply, String> {
     r.send(cmd);
-    run_cycles(r, cycles.max(1));
+    r.run_cycles(cycles.max(1));
     r.take_reply().ok_or_else(|| {
         format!(
             "no reply to command {:?} after {} cycles",

@@ -84,13 +84,7 @@ impl Drop for Emulator {
 
 /// Runs `f` on a thread inside the namespace.
 fn in_netns<T: Send + 'static>(ns: &Arc<VethNetns>, f: impl FnOnce() -> T + Send + 'static) -> T {
-    let ns = Arc::clone(ns);
-    thread::spawn(move || {
-        ns.enter().expect("enter the namespace");
-        f()
-    })
-    .join()
-    .expect("master thread")
+    ns.run_inside(f).expect("master thread")
 }
 
 /// SOEM's context on the master end with the line enumerated: every slave in PRE-OP, its

@@ -122,15 +122,9 @@ fn netns_or_skip(tag: &str) -> Option<Arc<VethNetns>> {
     }
 }
 
-/// Runs `f` on a thread inside the namespace (a thread's namespace is its own).
+/// Runs `f` on a thread inside the namespace.
 fn in_netns<T: Send + 'static>(ns: &Arc<VethNetns>, f: impl FnOnce() -> T + Send + 'static) -> T {
-    let ns = Arc::clone(ns);
-    thread::spawn(move || {
-        ns.enter().expect("enter the namespace");
-        f()
-    })
-    .join()
-    .expect("master thread")
+    ns.run_inside(f).expect("master thread")
 }
 
 /// The simulator's master settings with a receive budget for a loaded test machine: these

@@ -56,6 +56,22 @@ impl VethNetns {
         }
         Ok(())
     }
+
+    /// Runs `f` on a new thread moved into the namespace and returns its result; a failure to
+    /// enter, or a panic of `f`, is the thread's panic (`Err`), as from `JoinHandle::join`.
+    pub fn run_inside<T: Send + 'static>(
+        self: &std::sync::Arc<Self>,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> std::thread::Result<T> {
+        let ns = std::sync::Arc::clone(self);
+        std::thread::spawn(move || {
+            if let Err(e) = ns.enter() {
+                panic!("entering the namespace {}: {e}", ns.name);
+            }
+            f()
+        })
+        .join()
+    }
 }
 
 impl Drop for VethNetns {
