@@ -28,6 +28,9 @@ enum Command {
     /// Latency benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// An arm's URDF chain: forward kinematics, Jacobian, and a configuration's arms checked.
+    #[command(subcommand)]
+    Robot(cli::robot::Command),
     /// Internal: the peer process of `bench ipc`.
     #[command(hide = true)]
     IpcPeer(cli::bench_ipc::PeerArgs),
@@ -51,6 +54,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
         Command::Bench(BenchCommand::Infer(args)) => cli::bench_infer::run(args),
         Command::Bench(BenchCommand::Servo(args)) => cli::bench_servo::run(args),
+        Command::Robot(cmd) => cli::robot::run(cmd),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }
 }

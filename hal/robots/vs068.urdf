@@ -4,22 +4,20 @@
   limits. No meshes, no inertials.
 
   Sources of the numbers:
-  - Lengths: DENSO's published arm dimensions of the VS-068, as tabulated in modified DH form
-    by the robotkinematicscatalogue project (SaltworkerMLU/robotkinematicscatalogue, class
-    Denso_VS_068): base to J2 0.395 m, J1-J2 offset 0.030 m, upper arm 0.340 m, elbow offset
-    0.020 m, forearm 0.340 m, J5 to flange 0.080 m. DENSO's own ROS packages
-    (DENSORobot/denso_robot_ros, denso_robot_ros2) ship only the VS-060 description; other
-    models' descriptions are generated from a controller by their installer script, so there
-    is no vendor URDF of this model to read.
-  - Frames and position limits: those of this project's hal::kinematics (zero configuration
-    "candle", every link vertical; J2, J3, J5 about +y). Position limits as there; DENSO's
-    table in the catalogue gives J3 up to +135 deg where the project (and the community URDF
-    it came from) has +152 deg: config can tighten it (RobotDescription::tighten).
+  - Origins, axes and position limits: DENSO's own description of the arm,
+    denso_robot_descriptions/vs068_description/vs068.urdf in DENSORobot/denso_robot_ros
+    (read at commit e04e9dc). Base to J2 0.395 m (DENSO splits it 0.1975 + 0.1975 over J1 and
+    J2; the split does not change forward kinematics and is all on J2 here), J1-J2 offset
+    0.030 m, upper arm 0.340 m, elbow offset 0.020 m, elbow to wrist 0.340 m (DENSO: 0.197 to
+    J4, 0.143 to J5), J5 to the flange 0.080 m. Position limits as DENSO's: J1 +-170, J2
+    -100..+135, J3 -120..+153, J4 +-270, J5 +-120, J6 +-360 deg. DENSO's file places joint_6's
+    origin at the flange; here joint_6 turns at the wrist centre and a fixed joint carries the
+    0.080 m, which gives the same flange frame for every joint vector.
   - Velocity limits: this project's conservative assumptions (about 60 % of catalogue speeds
-    of the class), not vendor data. Effort limits: not published, so not given.
-
-  The split of the 0.395 m base-to-J2 height between the J1 and J2 origins does not change
-  forward kinematics; it is all on J2 here, as in hal::kinematics.
+    of the class), not vendor data; DENSO's file writes 1 as a placeholder for every velocity
+    and effort. Effort limits: not published, so not given.
+  - The frames: zero configuration "candle", every link vertical; J2, J3, J5 about +y, as in
+    DENSO's file.
 -->
 <robot name="vs068">
   <link name="base_link"/>
@@ -50,7 +48,7 @@
     <child link="J3"/>
     <origin xyz="0 0 0.340" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.0943951023931953" upper="2.652900463031381" velocity="3.5"/>
+    <limit lower="-2.0943951023931953" upper="2.670353755551324" velocity="3.5"/>
   </joint>
   <joint name="joint_4" type="revolute">
     <parent link="J3"/>

@@ -1,10 +1,16 @@
-//! Kinematics of the VS-068-class 6-DOF arm: forward kinematics, geometric Jacobian, joint
-//! limits, and a damped-least-squares inverse kinematics for start-up.
+//! The arm model the hard loop and the simulator use: forward kinematics, geometric Jacobian,
+//! joint limits, a damped-least-squares inverse kinematics for start-up, pose conventions and
+//! the cell's reference poses.
 //!
 //! # Geometry
-//! The community URDF of the VS-068 (unofficial; docs/design.md section 6) with its zero
-//! configuration "candle": every link vertical, flange pointing up. In the arm's base frame
-//! (z up, x forward at J1 = 0):
+//! [`ArmModel`] is a [`Chain<6>`](crate::robot::Chain) built from a URDF
+//! ([`crate::robot`]). The shipped arm, [`ArmModel::vs068`], is DENSO's VS-068 as written in
+//! `hal/robots/vs068.urdf` (base link `base_link`, tip link `flange`) with the cell's tool
+//! plate, [`CELL_TOOL_Z_M`] = 5 mm along the flange's z axis: the frame this project servos and
+//! calls "the flange" sits 0.085 m beyond J5, as it always has, while the file holds DENSO's
+//! 0.080 m. The simulator builds its arms from the same model, so simulation and control
+//! cannot disagree. Its zero configuration is the "candle": every link vertical, flange up. In
+//! the arm's base frame (z up, x forward at J1 = 0), with the file's numbers:
 //!
 //! | joint | axis (own frame) | origin in the previous link frame, m |
 //! |-------|------------------|--------------------------------------|
@@ -14,22 +20,25 @@
 //! | J4    | z                | (-0.020, 0, 0)  elbow offset         |
 //! | J5    | y                | (0, 0, 0.340)  forearm to wrist      |
 //! | J6    | z                | (0, 0, 0)                            |
-//! | flange| -                | (0, 0, 0.085)  wrist to flange       |
+//! | flange| -                | (0, 0, 0.080) DENSO's, + 0.005 tool plate |
 //!
 //! Positive J2/J3/J5 tilt the links forward (about +y), so a flange pointing down at the table
 //! in front of the arm has J2, J3, J5 > 0. The wrist is spherical (J4, J5, J6 axes meet).
+//! [`handcoded`] keeps the constants this model replaced, as the reference it is tested and
+//! benchmarked against.
 //!
 //! # Frames and conventions
 //! [`ArmModel::fk`] returns the flange frame in the *mounting parent* frame: the arm's base
-//! frame for [`ArmModel::vs068`], another frame (the cell) for [`ArmModel::with_mounting`].
+//! frame for [`ArmModel::vs068`], another frame (the cell) after [`ArmModel::with_mounting`].
 //! Poses ([`ipc_types::Pose`]) use fixed-axis angles `R = Rz(rz) * Ry(ry) * Rx(rx)`. The
 //! reference orientation of this project, (180, 0, -180) deg, sits on the ±pi wrap of `rx` and
 //! `rz`: take pose differences with [`pose_delta`], never by plain subtraction.
 //!
 //! # Real-time use
 //! [`ArmModel::fk`], [`ArmModel::pose`], [`ArmModel::jacobian`] and [`ArmModel::limits`] use
-//! fixed-size nalgebra types only: no allocation, no locks, no panics. [`ArmModel::ik`] loops a
-//! bounded number of times and allocates nothing, but is meant for start-up.
+//! fixed-size nalgebra types only: no allocation, no locks, no panics. Building a model (from a
+//! URDF, or [`ArmModel::vs068`] the first time) allocates: do it at start-up. [`ArmModel::ik`]
+//! loops a bounded number of times and allocates nothing, but is meant for start-up.
 //!
 //! # Example
 //! ```
@@ -43,42 +52,26 @@
 //! ```
 
 use core::f64::consts::PI;
+use std::sync::OnceLock;
 
 use ipc_types::{NUM_JOINTS, POSE_DIM, Pose};
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector6};
+
+use crate::robot::{Chain, LoadOptions, RobotDescription, UrdfError, VS068_URDF};
 
 /// Joint vector of one arm, rad.
 pub type Joints = [f64; NUM_JOINTS];
 
-/// Base to J2 height, m.
-pub const BASE_TO_J2_M: f64 = 0.395;
-/// Shoulder offset (J1 axis to J2 axis, horizontal), m.
-pub const SHOULDER_OFFSET_M: f64 = 0.030;
-/// Upper arm (J2 to J3), m.
-pub const UPPER_ARM_M: f64 = 0.340;
-/// Elbow offset (J3 axis to the forearm axis), m.
-pub const ELBOW_OFFSET_M: f64 = 0.020;
-/// Forearm (J3 to the wrist centre along the forearm axis), m.
-pub const FOREARM_M: f64 = 0.340;
-/// Wrist centre to flange, m.
-pub const WRIST_TO_FLANGE_M: f64 = 0.085;
+/// The cell's tool plate between DENSO's flange face and the servoed frame, along the
+/// flange's z axis, m.
+pub const CELL_TOOL_Z_M: f64 = 0.005;
 
-/// Which axis of its own frame a joint turns about.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Axis {
-    Y,
-    Z,
-}
+/// The repository path [`ArmModel::vs068`] reads its URDF from (embedded at build time).
+pub const VS068_URDF_PATH: &str = "hal/robots/vs068.urdf";
 
-/// Axis and origin (in the previous link's frame) of each joint.
-const JOINTS: [(Axis, [f64; 3]); NUM_JOINTS] = [
-    (Axis::Z, [0.0, 0.0, 0.0]),
-    (Axis::Y, [SHOULDER_OFFSET_M, 0.0, BASE_TO_J2_M]),
-    (Axis::Y, [0.0, 0.0, UPPER_ARM_M]),
-    (Axis::Z, [-ELBOW_OFFSET_M, 0.0, 0.0]),
-    (Axis::Y, [0.0, 0.0, FOREARM_M]),
-    (Axis::Z, [0.0, 0.0, 0.0]),
-];
+/// Acceleration limits of the VS-068, rad/s^2. URDF carries none; these are this project's
+/// conservative assumptions (about 60 % of catalogue figures of the class), not vendor data.
+pub const VS068_ACC_MAX_RAD_S2: Joints = [15.0, 15.0, 20.0, 25.0, 25.0, 35.0];
 
 const fn deg(d: f64) -> f64 {
     d * PI / 180.0
@@ -89,36 +82,24 @@ const fn deg(d: f64) -> f64 {
 pub struct JointLimits {
     pub pos_min_rad: Joints,
     pub pos_max_rad: Joints,
-    /// Symmetric velocity limit, rad/s.
+    /// Symmetric velocity limit, rad/s (infinite where the URDF gives none).
     pub vel_max_rad_s: Joints,
     /// Symmetric acceleration limit, rad/s^2.
     pub acc_max_rad_s2: Joints,
 }
 
 impl JointLimits {
-    /// The VS-068 limits. Positions from docs/design.md section 6 (community URDF); velocity and
-    /// acceleration limits are conservative assumptions of this project (about 60 % of
-    /// catalogue speeds of the class), not vendor data.
-    pub const VS068: Self = Self {
-        pos_min_rad: [
-            deg(-170.0),
-            deg(-100.0),
-            deg(-120.0),
-            deg(-270.0),
-            deg(-120.0),
-            deg(-360.0),
-        ],
-        pos_max_rad: [
-            deg(170.0),
-            deg(135.0),
-            deg(152.0),
-            deg(270.0),
-            deg(120.0),
-            deg(360.0),
-        ],
-        vel_max_rad_s: [3.0, 3.0, 3.5, 4.5, 4.5, 7.0],
-        acc_max_rad_s2: [15.0, 15.0, 20.0, 25.0, 25.0, 35.0],
-    };
+    /// The position and velocity limits of `chain` (the URDF's, tightened by configuration)
+    /// with the acceleration limits `acc_max_rad_s2`.
+    pub fn of_chain(chain: &Chain<NUM_JOINTS>, acc_max_rad_s2: Joints) -> Self {
+        let l = chain.limits();
+        Self {
+            pos_min_rad: core::array::from_fn(|i| l[i].lower_rad),
+            pos_max_rad: core::array::from_fn(|i| l[i].upper_rad),
+            vel_max_rad_s: core::array::from_fn(|i| l[i].velocity_rad_s.unwrap_or(f64::INFINITY)),
+            acc_max_rad_s2,
+        }
+    }
 
     /// True when every joint of `q_rad` lies within the position limits (inclusive).
     pub fn contains(&self, q_rad: &Joints) -> bool {
@@ -186,10 +167,11 @@ impl crate::Error for IkError {
     }
 }
 
-/// A VS-068-class arm: geometry (const), limits and where its base is mounted.
+/// A 6-joint arm: its chain (from a URDF, tool included), its limits and where its base is
+/// mounted. `Copy`, no heap: built at start-up, used in the hard loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmModel {
-    mounting: Isometry3<f64>,
+    chain: Chain<NUM_JOINTS>,
     limits: JointLimits,
 }
 
@@ -200,26 +182,55 @@ impl Default for ArmModel {
 }
 
 impl ArmModel {
-    /// The arm with identity mounting: [`Self::fk`] is the flange in the arm's base frame.
+    /// The cell's arm: DENSO's VS-068 from [`VS068_URDF_PATH`] (embedded), base link
+    /// `base_link`, tip link `flange`, with the cell's [`CELL_TOOL_Z_M`] tool plate; identity
+    /// mounting, so [`Self::fk`] is the flange in the arm's base frame. Read once per process.
     pub fn vs068() -> Self {
+        static VS068: OnceLock<ArmModel> = OnceLock::new();
+        *VS068.get_or_init(|| {
+            // The embedded file is checked by this module's tests: it cannot fail at run time.
+            Self::from_description(&vs068_description(CELL_TOOL_Z_M), VS068_ACC_MAX_RAD_S2)
+                .unwrap_or_else(|e| panic!("{e}"))
+        })
+    }
+
+    /// The arm of a URDF `description` (limits as tightened there), with acceleration limits
+    /// `acc_max_rad_s2`; identity mounting.
+    ///
+    /// # Errors
+    /// [`UrdfError::JointCount`] when the chain does not have six moving joints.
+    pub fn from_description(
+        description: &RobotDescription,
+        acc_max_rad_s2: Joints,
+    ) -> Result<Self, UrdfError> {
+        Ok(Self::from_chain(description.chain()?, acc_max_rad_s2))
+    }
+
+    /// The arm of `chain` with acceleration limits `acc_max_rad_s2`.
+    pub fn from_chain(chain: Chain<NUM_JOINTS>, acc_max_rad_s2: Joints) -> Self {
         Self {
-            mounting: Isometry3::identity(),
-            limits: JointLimits::VS068,
+            limits: JointLimits::of_chain(&chain, acc_max_rad_s2),
+            chain,
         }
     }
 
-    /// The arm with its base at `base_in_parent`: [`Self::fk`] and [`Self::jacobian`] are
-    /// then expressed in that parent frame (for example the cell frame).
-    pub fn with_mounting(base_in_parent: Isometry3<f64>) -> Self {
+    /// The same arm with its base at `base_in_parent`: [`Self::fk`] and [`Self::jacobian`]
+    /// are then expressed in that parent frame (for example the cell frame).
+    pub fn with_mounting(self, base_in_parent: Isometry3<f64>) -> Self {
         Self {
-            mounting: base_in_parent,
-            limits: JointLimits::VS068,
+            chain: self.chain.with_mounting(base_in_parent),
+            limits: self.limits,
         }
     }
 
     /// The base's pose in the parent frame.
     pub fn mounting(&self) -> &Isometry3<f64> {
-        &self.mounting
+        self.chain.mounting()
+    }
+
+    /// The chain the model evaluates.
+    pub fn chain(&self) -> &Chain<NUM_JOINTS> {
+        &self.chain
     }
 
     /// Joint limits.
@@ -229,12 +240,7 @@ impl ArmModel {
 
     /// Flange frame in the parent frame at joint positions `q_rad`.
     pub fn fk(&self, q_rad: &Joints) -> Isometry3<f64> {
-        let mut t = self.mounting;
-        for (i, (axis, origin)) in JOINTS.iter().enumerate() {
-            t *= Translation3::new(origin[0], origin[1], origin[2]);
-            t *= joint_rotation(*axis, q_rad[i]);
-        }
-        t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M)
+        self.chain.fk(q_rad)
     }
 
     /// Flange pose in the parent frame, fixed-axis angles in (-pi, pi].
@@ -246,30 +252,13 @@ impl ArmModel {
     /// rows 3..6 the angular velocity of the flange, both in the parent frame, per rad/s of
     /// each joint.
     pub fn jacobian(&self, q_rad: &Joints) -> Matrix6<f64> {
-        self.fk_and_jacobian(q_rad).1
+        self.chain.jacobian(q_rad)
     }
 
     /// [`fk`](Self::fk) and [`jacobian`](Self::jacobian) from one walk down the chain (the
     /// hard loop needs both every cycle); bit-identical to calling the two.
     pub fn fk_and_jacobian(&self, q_rad: &Joints) -> (Isometry3<f64>, Matrix6<f64>) {
-        let mut axes = [Vector3::zeros(); NUM_JOINTS];
-        let mut origins = [Vector3::zeros(); NUM_JOINTS];
-        let mut t = self.mounting;
-        for (i, (axis, origin)) in JOINTS.iter().enumerate() {
-            t *= Translation3::new(origin[0], origin[1], origin[2]);
-            axes[i] = t.rotation * local_axis(*axis);
-            origins[i] = t.translation.vector;
-            t *= joint_rotation(*axis, q_rad[i]);
-        }
-        let flange = t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M);
-        let p_e = flange.translation.vector;
-        let mut j = Matrix6::zeros();
-        for i in 0..NUM_JOINTS {
-            let v = axes[i].cross(&(p_e - origins[i]));
-            let col = Vector6::new(v.x, v.y, v.z, axes[i].x, axes[i].y, axes[i].z);
-            j.set_column(i, &col);
-        }
-        (flange, j)
+        self.chain.fk_and_jacobian(q_rad)
     }
 
     /// Joint positions that put the flange at `target` (parent frame), by damped least
@@ -339,26 +328,26 @@ impl ArmModel {
     }
 }
 
+/// The description of the shipped VS-068 ([`VS068_URDF_PATH`]) with a tool `tool_z_m` along
+/// the flange's z axis (0 for DENSO's flange face, [`CELL_TOOL_Z_M`] for the cell's).
+///
+/// # Panics
+/// Only if the embedded file did not read, which this module's tests rule out.
+pub fn vs068_description(tool_z_m: f64) -> RobotDescription {
+    let opts = LoadOptions {
+        tool: Isometry3::translation(0.0, 0.0, tool_z_m),
+        ..LoadOptions::default()
+    };
+    RobotDescription::from_urdf(VS068_URDF, VS068_URDF_PATH, "base_link", "flange", &opts)
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
 /// Error twist from `current` to `target`: position difference, then the rotation vector of
 /// `R_target * R_current^T`, both in the parent frame.
 fn ik_error(target: &Isometry3<f64>, current: &Isometry3<f64>) -> Vector6<f64> {
     let dp = target.translation.vector - current.translation.vector;
     let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
     Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
-}
-
-fn local_axis(axis: Axis) -> Vector3<f64> {
-    match axis {
-        Axis::Y => Vector3::y(),
-        Axis::Z => Vector3::z(),
-    }
-}
-
-fn joint_rotation(axis: Axis, angle_rad: f64) -> UnitQuaternion<f64> {
-    match axis {
-        Axis::Y => UnitQuaternion::from_euler_angles(0.0, angle_rad, 0.0),
-        Axis::Z => UnitQuaternion::from_euler_angles(0.0, 0.0, angle_rad),
-    }
 }
 
 /// The pose of an isometry: position and fixed-axis angles `R = Rz * Ry * Rx`.
@@ -479,10 +468,97 @@ pub mod reference {
     }
 }
 
+/// The VS-068 as hand-coded constants, before the arm came from its URDF: the reference
+/// [`ArmModel`] is tested against (`hal/tests/urdf_chains.rs`) and benchmarked beside
+/// (`rt-controller/benches/step.rs`). Its flange length, [`handcoded::WRIST_TO_FLANGE_M`] =
+/// 0.085 m, is DENSO's 0.080 m plus the cell's tool plate; nothing in the controller or the
+/// simulator uses this module.
+pub mod handcoded {
+    use super::Joints;
+    use ipc_types::NUM_JOINTS;
+    use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+    /// Base to J2 height, m.
+    pub const BASE_TO_J2_M: f64 = 0.395;
+    /// Shoulder offset (J1 axis to J2 axis, horizontal), m.
+    pub const SHOULDER_OFFSET_M: f64 = 0.030;
+    /// Upper arm (J2 to J3), m.
+    pub const UPPER_ARM_M: f64 = 0.340;
+    /// Elbow offset (J3 axis to the forearm axis), m.
+    pub const ELBOW_OFFSET_M: f64 = 0.020;
+    /// Forearm (J3 to the wrist centre along the forearm axis), m.
+    pub const FOREARM_M: f64 = 0.340;
+    /// Wrist centre to the servoed flange frame, m.
+    pub const WRIST_TO_FLANGE_M: f64 = 0.085;
+
+    /// Which axis of its own frame a joint turns about.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    enum Axis {
+        Y,
+        Z,
+    }
+
+    /// Axis and origin (in the previous link's frame) of each joint.
+    const JOINTS: [(Axis, [f64; 3]); NUM_JOINTS] = [
+        (Axis::Z, [0.0, 0.0, 0.0]),
+        (Axis::Y, [SHOULDER_OFFSET_M, 0.0, BASE_TO_J2_M]),
+        (Axis::Y, [0.0, 0.0, UPPER_ARM_M]),
+        (Axis::Z, [-ELBOW_OFFSET_M, 0.0, 0.0]),
+        (Axis::Y, [0.0, 0.0, FOREARM_M]),
+        (Axis::Z, [0.0, 0.0, 0.0]),
+    ];
+
+    fn local_axis(axis: Axis) -> Vector3<f64> {
+        match axis {
+            Axis::Y => Vector3::y(),
+            Axis::Z => Vector3::z(),
+        }
+    }
+
+    fn joint_rotation(axis: Axis, angle_rad: f64) -> UnitQuaternion<f64> {
+        match axis {
+            Axis::Y => UnitQuaternion::from_euler_angles(0.0, angle_rad, 0.0),
+            Axis::Z => UnitQuaternion::from_euler_angles(0.0, 0.0, angle_rad),
+        }
+    }
+
+    /// Flange frame in the base frame at `q_rad`.
+    pub fn fk(q_rad: &Joints) -> Isometry3<f64> {
+        fk_and_jacobian(q_rad).0
+    }
+
+    /// Geometric Jacobian in the base frame at `q_rad` (rows as [`super::ArmModel::jacobian`]).
+    pub fn jacobian(q_rad: &Joints) -> Matrix6<f64> {
+        fk_and_jacobian(q_rad).1
+    }
+
+    /// Flange frame and Jacobian from one walk down the constants.
+    pub fn fk_and_jacobian(q_rad: &Joints) -> (Isometry3<f64>, Matrix6<f64>) {
+        let mut axes = [Vector3::zeros(); NUM_JOINTS];
+        let mut origins = [Vector3::zeros(); NUM_JOINTS];
+        let mut t = Isometry3::identity();
+        for (i, (axis, origin)) in JOINTS.iter().enumerate() {
+            t *= Translation3::new(origin[0], origin[1], origin[2]);
+            axes[i] = t.rotation * local_axis(*axis);
+            origins[i] = t.translation.vector;
+            t *= joint_rotation(*axis, q_rad[i]);
+        }
+        let flange = t * Translation3::new(0.0, 0.0, WRIST_TO_FLANGE_M);
+        let p_e = flange.translation.vector;
+        let mut j = Matrix6::zeros();
+        for i in 0..NUM_JOINTS {
+            let v = axes[i].cross(&(p_e - origins[i]));
+            let col = Vector6::new(v.x, v.y, v.z, axes[i].x, axes[i].y, axes[i].z);
+            j.set_column(i, &col);
+        }
+        (flange, j)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Rotation3;
+    use nalgebra::{Rotation3, Vector3};
 
     /// Deterministic pseudo-random joints within limits (no rand dependency in hal).
     fn lcg_joints(state: &mut u64, lim: &JointLimits) -> Joints {
@@ -499,12 +575,42 @@ mod tests {
 
     #[test]
     fn candle_zero_geometry() {
+        use handcoded::*;
         let arm = ArmModel::vs068();
         let t = arm.fk(&[0.0; 6]);
         let p = t.translation.vector;
         let z = BASE_TO_J2_M + UPPER_ARM_M + FOREARM_M + WRIST_TO_FLANGE_M;
         assert!((p - Vector3::new(SHOULDER_OFFSET_M - ELBOW_OFFSET_M, 0.0, z)).norm() < 1e-12);
         assert!(t.rotation.angle() < 1e-12);
+    }
+
+    #[test]
+    fn the_urdf_model_is_the_hand_coded_arm() {
+        let arm = ArmModel::vs068();
+        let mut s = 3u64;
+        for _ in 0..500 {
+            let q = lcg_joints(&mut s, arm.limits());
+            let (a, ja) = arm.fk_and_jacobian(&q);
+            let (b, jb) = handcoded::fk_and_jacobian(&q);
+            assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
+            assert!((ja - jb).amax() < 1e-12);
+        }
+        let l = arm.limits();
+        let want_deg = [
+            [-170.0, 170.0],
+            [-100.0, 135.0],
+            [-120.0, 153.0],
+            [-270.0, 270.0],
+            [-120.0, 120.0],
+            [-360.0, 360.0],
+        ];
+        for (j, [lo, hi]) in want_deg.iter().enumerate() {
+            assert!((l.pos_min_rad[j] - deg(*lo)).abs() < 1e-15, "joint {j}");
+            assert!((l.pos_max_rad[j] - deg(*hi)).abs() < 1e-15, "joint {j}");
+        }
+        assert_eq!(l.vel_max_rad_s, [3.0, 3.0, 3.5, 4.5, 4.5, 7.0]);
+        assert_eq!(l.acc_max_rad_s2, VS068_ACC_MAX_RAD_S2);
     }
 
     #[test]
@@ -525,7 +631,7 @@ mod tests {
             Translation3::new(0.3, -0.2, 0.1),
             UnitQuaternion::from_euler_angles(0.1, -0.2, 2.0),
         );
-        for arm in [ArmModel::vs068(), ArmModel::with_mounting(mounting)] {
+        for arm in [ArmModel::vs068(), ArmModel::vs068().with_mounting(mounting)] {
             let mut s = 42u64;
             for _ in 0..200 {
                 let q = lcg_joints(&mut s, arm.limits());
@@ -666,7 +772,7 @@ mod tests {
 
     #[test]
     fn limits_contain_and_clamp() {
-        let lim = JointLimits::VS068;
+        let lim = *ArmModel::vs068().limits();
         assert!(lim.contains(&[0.0; 6]));
         let q = [10.0, -10.0, 0.0, 0.0, 0.0, 0.0];
         assert!(!lim.contains(&q));

@@ -1,16 +1,18 @@
-//! One control step for both arms: feedback checks, FK and Jacobian (hal::kinematics), pose
-//! history, latency-compensated correction, CNN law, target shaping, DLS (6x6 SVD), the
-//! condition-number test, the joint-space safety stages and the state/status messages; with
-//! still feedback, then with both arms moving. Then one arm's FK, Jacobian and DLS three ways: warm-started Jacobi SVD (as in the loop),
-//! Jacobi from a cold start (the bound when the last cycle says nothing), and the nalgebra
-//! SVD with a Cholesky solve (the fallback and the reference).
+//! One control step for both arms: feedback checks, FK and Jacobian (the arm's URDF chain,
+//! hal::kinematics), pose history, latency-compensated correction, CNN law, target shaping,
+//! DLS (6x6 SVD), the condition-number test, the joint-space safety stages and the
+//! state/status messages; with still feedback, then with both arms moving. Then one arm's FK,
+//! Jacobian and DLS three ways: warm-started Jacobi SVD (as in the loop), Jacobi from a cold
+//! start (the bound when the last cycle says nothing), and the nalgebra SVD with a Cholesky
+//! solve (the fallback and the reference). Last, FK and Jacobian alone from the URDF chain and
+//! from the hand-coded constants it replaced (`hal::kinematics::handcoded`).
 //!
 //! `cargo bench -p rt-controller --bench step`. The goal is under 5 us here.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use hal::kinematics::{ArmModel, IkOptions, reference};
+use hal::kinematics::{ArmModel, IkOptions, handcoded, reference};
 use ipc_types::{CommandKind, DriveState, NUM_ARMS, OperatorCommand, PoseCorrection, ServoLaw};
 use nalgebra::Vector6;
 use rt_controller::config::Config;
@@ -178,6 +180,12 @@ fn bench(cr: &mut Criterion) {
             let j = model.jacobian(black_box(&q));
             black_box((pose, dls_solve_reference(&j, &twist, &dls)))
         })
+    });
+    cr.bench_function("fk_jacobian_one_arm_urdf_chain", |b| {
+        b.iter(|| black_box(model.fk_and_jacobian(black_box(&q))))
+    });
+    cr.bench_function("fk_jacobian_one_arm_handcoded", |b| {
+        b.iter(|| black_box(handcoded::fk_and_jacobian(black_box(&q))))
     });
     assert_eq!(
         c.mode(),

@@ -19,14 +19,16 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+use std::collections::BTreeMap;
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ipc_types::{NUM_ARMS, NUM_JOINTS, POSE_DIM, ServoLaw, axis};
 use serde::Deserialize;
 
 use crate::history::HISTORY_CAPACITY;
-use hal::kinematics::ArmModel;
+use hal::kinematics::{ArmModel, CELL_TOOL_Z_M, VS068_ACC_MAX_RAD_S2};
+use hal::robot::{ContinuousLimit, LoadOptions, RobotDescription, UrdfError};
 
 /// A configuration mistake, with everything a person needs to fix it.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +65,15 @@ pub enum ConfigError {
         /// The other key and its value.
         other: String,
         expected: String,
+    },
+    /// An arm's URDF could not give the chain the configuration asks for, or the
+    /// configuration widens one of its limits.
+    #[error("{file}: key `{path}`: {source}")]
+    Robot {
+        file: String,
+        path: String,
+        #[source]
+        source: Box<UrdfError>,
     },
 }
 
@@ -107,6 +118,9 @@ pub struct Config {
     #[serde(default)]
     pub rt: RtConfig,
     pub hal: HalConfig,
+    /// The arms' models, built from their descriptions by [`Config::parse`].
+    #[serde(skip)]
+    models: Vec<ArmModel>,
 }
 
 /// A servo law by name.
@@ -166,13 +180,37 @@ pub struct PoseMmDeg {
 pub const BUILTIN_MODELS: [&str; 1] = ["vs068"];
 
 /// One arm.
+///
+/// Its kinematics come either from a built-in `model` (`"vs068"`: `hal/robots/vs068.urdf`,
+/// base link `base_link`, tip link `flange`, embedded) or from a URDF file: `urdf`,
+/// `base_link` and `tip_link`. The URDF's joint limits hold; `joint_limits_deg` and the
+/// `limits` section may narrow them, never widen them.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmConfig {
     pub name: String,
-    /// The kinematic model, one of [`BUILTIN_MODELS`] (`hal::kinematics`).
-    pub model: String,
-    /// Joint limits in deg, `[min, max]` per joint; default: the model's.
+    /// A built-in model, one of [`BUILTIN_MODELS`]; absent when `urdf` is given.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// The arm's URDF, relative to the configuration file's folder (or absolute).
+    #[serde(default)]
+    pub urdf: Option<PathBuf>,
+    /// The URDF link the chain starts at: the arm's base frame.
+    #[serde(default)]
+    pub base_link: Option<String>,
+    /// The URDF link the chain ends at (before `tool`).
+    #[serde(default)]
+    pub tip_link: Option<String>,
+    /// The servoed frame in the tip link's frame. Default: the cell's 5 mm tool plate
+    /// (`hal::kinematics::CELL_TOOL_Z_M`) on the built-in VS-068, none on a URDF arm.
+    #[serde(default)]
+    pub tool: Option<PoseMmDeg>,
+    /// Position limits of the chain's continuous joints (which URDF leaves unbounded), deg,
+    /// `[min, max]` by URDF joint name; every continuous joint on the chain needs one.
+    #[serde(default)]
+    pub continuous_limits_deg: BTreeMap<String, [f64; 2]>,
+    /// Joint limits in deg, `[min, max]` per joint in chain order; default: the model's.
+    /// They may narrow the model's limits, never widen them.
     #[serde(default)]
     pub joint_limits_deg: Option<[[f64; 2]; NUM_JOINTS]>,
     /// The arm's base frame in the cell frame (camera and world live there).
@@ -747,7 +785,7 @@ impl Config {
             path: ".".to_owned(),
             message: e.to_string().trim_end().to_owned(),
         })?;
-        let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
             ConfigError::Parse {
                 file: file.to_owned(),
@@ -756,6 +794,7 @@ impl Config {
             }
         })?;
         config.validate(file)?;
+        config.models = config.arm_models(file)?;
         Ok(config)
     }
 
@@ -1049,12 +1088,18 @@ impl Config {
                 ));
             }
         }
+        // The arms' descriptions after every range check of their own and of `limits`.
+        let models = self.arm_models(file)?;
         if let Some(sim) = &h.sim
             && let Some(q0) = &sim.initial_q_deg
         {
             for (a, q) in q0.iter().enumerate() {
                 for (j, v) in q.iter().enumerate() {
-                    let [lo, hi] = self.joint_limits_deg(a)[j];
+                    let lim = models[a].limits();
+                    let (lo, hi) = (
+                        lim.pos_min_rad[j].to_degrees(),
+                        lim.pos_max_rad[j].to_degrees(),
+                    );
                     c.range(
                         &format!("hal.sim.initial_q_deg[{a}][{j}]"),
                         *v,
@@ -1243,13 +1288,64 @@ impl Config {
                 expected: "a non-empty name".to_owned(),
             });
         }
-        if !BUILTIN_MODELS.contains(&arm.model.as_str()) {
-            return Err(ConfigError::OutOfRange {
-                file: c.file.to_owned(),
-                path: format!("{p}.model"),
-                value: format!("{:?}", arm.model),
-                expected: format!("one of {BUILTIN_MODELS:?}"),
-            });
+        match (&arm.model, &arm.urdf) {
+            (Some(m), None) => {
+                if !BUILTIN_MODELS.contains(&m.as_str()) {
+                    return Err(ConfigError::OutOfRange {
+                        file: c.file.to_owned(),
+                        path: format!("{p}.model"),
+                        value: format!("{m:?}"),
+                        expected: format!("one of {BUILTIN_MODELS:?}, or `urdf` instead"),
+                    });
+                }
+                for (key, v) in [("base_link", &arm.base_link), ("tip_link", &arm.tip_link)] {
+                    if let Some(v) = v {
+                        return Err(c.inconsistent(
+                            &format!("{p}.{key}"),
+                            format!("{v:?}"),
+                            format!("{p}.model = {m:?}"),
+                            "a built-in model has its own links: give `urdf` instead of `model` to choose them",
+                        ));
+                    }
+                }
+            }
+            (None, Some(u)) => {
+                for (key, v) in [("base_link", &arm.base_link), ("tip_link", &arm.tip_link)] {
+                    if v.as_deref().is_none_or(str::is_empty) {
+                        return Err(ConfigError::OutOfRange {
+                            file: c.file.to_owned(),
+                            path: format!("{p}.{key}"),
+                            value: "absent".to_owned(),
+                            expected: format!("a link of {} (the arm's URDF)", u.display()),
+                        });
+                    }
+                }
+            }
+            (Some(m), Some(u)) => {
+                return Err(c.inconsistent(
+                    &format!("{p}.urdf"),
+                    format!("{:?}", u.display().to_string()),
+                    format!("{p}.model = {m:?}"),
+                    "give either a built-in `model` or a `urdf`, not both",
+                ));
+            }
+            (None, None) => {
+                return Err(ConfigError::OutOfRange {
+                    file: c.file.to_owned(),
+                    path: format!("{p}.model"),
+                    value: "absent".to_owned(),
+                    expected: format!(
+                        "one of {BUILTIN_MODELS:?}, or `urdf`, `base_link` and `tip_link`"
+                    ),
+                });
+            }
+        }
+        if let Some(t) = &arm.tool {
+            self.validate_pose(c, &format!("{p}.tool"), t)?;
+        }
+        for (joint, [lo, hi]) in &arm.continuous_limits_deg {
+            c.finite(&format!("{p}.continuous_limits_deg.{joint}[0]"), *lo)?;
+            c.finite(&format!("{p}.continuous_limits_deg.{joint}[1]"), *hi)?;
         }
         if let Some(lims) = &arm.joint_limits_deg {
             for (j, [lo, hi]) in lims.iter().enumerate() {
@@ -1292,20 +1388,156 @@ impl Config {
         self.active_axes.iter().fold(0, |m, a| m | a.bit())
     }
 
-    /// The joint limits of arm `a` in deg (configured, else the model's).
+    /// The joint limits of arm `a` in deg: its model's, as narrowed by the configuration.
     pub fn joint_limits_deg(&self, a: usize) -> [[f64; 2]; NUM_JOINTS] {
-        if let Some(l) = self.arms[a].joint_limits_deg {
-            return l;
-        }
-        let lim = *ArmModel::vs068().limits();
-        let mut out = [[0.0; 2]; NUM_JOINTS];
-        for (j, o) in out.iter_mut().enumerate() {
-            *o = [
+        let lim = self.models[a].limits();
+        core::array::from_fn(|j| {
+            [
                 lim.pos_min_rad[j].to_degrees(),
                 lim.pos_max_rad[j].to_degrees(),
-            ];
+            ]
+        })
+    }
+
+    /// Arm `a`'s kinematic model (URDF chain, tool, limits as configured).
+    pub fn arm_model(&self, a: usize) -> &ArmModel {
+        &self.models[a]
+    }
+
+    /// Builds every arm's model from its description: reads the URDF (or the built-in
+    /// model's), appends the tool, applies the continuous joints' limits, narrows the joint
+    /// limits to `joint_limits_deg` and the velocity limits to `limits.joint_velocity_rad_s`.
+    ///
+    /// # Errors
+    /// [`ConfigError::Robot`] naming the configuration key and, through the URDF reader's
+    /// error, the URDF file, the joint or link, the value and what was expected: a file that
+    /// does not read, a missing link, a loop, a prismatic joint on the chain, a continuous
+    /// joint without limits, a chain of other than six joints, or a limit the configuration
+    /// widens (both values named).
+    pub fn arm_models(&self, file: &str) -> Result<Vec<ArmModel>, ConfigError> {
+        let folder = Path::new(file).parent().unwrap_or(Path::new(""));
+        self.arms
+            .iter()
+            .enumerate()
+            .map(|(i, arm)| self.arm_model_of(file, folder, i, arm))
+            .collect()
+    }
+
+    fn arm_model_of(
+        &self,
+        file: &str,
+        folder: &Path,
+        i: usize,
+        arm: &ArmConfig,
+    ) -> Result<ArmModel, ConfigError> {
+        let p = format!("arms[{i}]");
+        let robot = |path: String| {
+            let file = file.to_owned();
+            move |source| ConfigError::Robot {
+                file,
+                path,
+                source: Box::new(source),
+            }
+        };
+        let continuous: Vec<ContinuousLimit<'_>> = arm
+            .continuous_limits_deg
+            .iter()
+            .map(|(joint, [lo, hi])| ContinuousLimit {
+                joint,
+                lower_rad: lo.to_radians(),
+                upper_rad: hi.to_radians(),
+            })
+            .collect();
+        let tool = match &arm.tool {
+            Some(t) => hal::kinematics::pose_to_isometry(&pose_from_mm_deg(t)),
+            None if arm.urdf.is_none() => nalgebra::Isometry3::translation(0.0, 0.0, CELL_TOOL_Z_M),
+            None => nalgebra::Isometry3::identity(),
+        };
+        let opts = LoadOptions {
+            tool,
+            continuous_limits: &continuous,
+        };
+        let (mut desc, acc, key) = match &arm.urdf {
+            None => (
+                RobotDescription::from_urdf(
+                    hal::robot::VS068_URDF,
+                    hal::kinematics::VS068_URDF_PATH,
+                    "base_link",
+                    "flange",
+                    &opts,
+                )
+                .map_err(robot(format!("{p}.model")))?,
+                VS068_ACC_MAX_RAD_S2,
+                "model",
+            ),
+            Some(u) => {
+                let path = if u.is_absolute() {
+                    u.clone()
+                } else {
+                    folder.join(u)
+                };
+                let base = arm.base_link.as_deref().unwrap_or_default();
+                let tip = arm.tip_link.as_deref().unwrap_or_default();
+                (
+                    RobotDescription::from_file(&path, base, tip, &opts)
+                        .map_err(robot(format!("{p}.urdf")))?,
+                    // URDF carries no acceleration limits: the controller's own.
+                    self.limits.joint_acceleration_rad_s2,
+                    "urdf",
+                )
+            }
+        };
+        let joints: Vec<(String, f64, f64)> = desc
+            .joints()
+            .iter()
+            .map(|j| {
+                (
+                    j.name().to_owned(),
+                    j.limit().lower_rad,
+                    j.limit().upper_rad,
+                )
+            })
+            .collect();
+        // A chain of another joint count: its own message names the file, links and joints.
+        desc.chain::<NUM_JOINTS>()
+            .map_err(robot(format!("{p}.{key}")))?;
+        for (j, (name, file_lo, file_hi)) in joints.iter().enumerate() {
+            let (mut lo, mut hi) = (*file_lo, *file_hi);
+            let mut key = format!("{p}.urdf");
+            if let Some(l) = &arm.joint_limits_deg {
+                // Degrees written from the file's own radians round back to within an ulp
+                // or two: that is not a widening.
+                let [dlo, dhi] = l[j].map(f64::to_radians);
+                lo = if (dlo - file_lo).abs() < 1e-9 {
+                    *file_lo
+                } else {
+                    dlo
+                };
+                hi = if (dhi - file_hi).abs() < 1e-9 {
+                    *file_hi
+                } else {
+                    dhi
+                };
+                key = format!("{p}.joint_limits_deg[{j}]");
+            }
+            let v = self.limits.joint_velocity_rad_s[j];
+            let velocity = match desc.joints()[j].limit().velocity_rad_s {
+                Some(file_v) if v > file_v => {
+                    return Err(robot(format!("limits.joint_velocity_rad_s[{j}]"))(
+                        UrdfError::Widened {
+                            file: desc.file().to_owned(),
+                            joint: name.clone(),
+                            bound: "velocity",
+                            current: file_v,
+                            requested: v,
+                        },
+                    ));
+                }
+                _ => Some(v),
+            };
+            desc.tighten(name, lo, hi, velocity).map_err(robot(key))?;
         }
-        out
+        ArmModel::from_description(&desc, acc).map_err(robot(format!("{p}.{key}")))
     }
 
     /// The joint position limits of arm `a`, `[min, max]` rad per joint.
@@ -1347,6 +1579,7 @@ impl Config {
             qddd_max: l.joint_jerk_rad_s3,
             joint_margin_rad: l.joint_margin_deg.to_radians(),
             joint_limits: [0, 1].map(|a| self.joint_limits_rad(a)),
+            arm_models: [0, 1].map(|a| self.models[a]),
             force_max_n: l.force_n,
             torque_max_nm: l.torque_nm,
             box_half: [
@@ -1429,6 +1662,8 @@ pub struct Params {
     pub joint_margin_rad: f64,
     /// Joint position limits per arm, `[min, max]` rad.
     pub joint_limits: [[[f64; 2]; NUM_JOINTS]; NUM_ARMS],
+    /// Each arm's kinematics (in its base frame) with its limits as configured.
+    pub arm_models: [ArmModel; NUM_ARMS],
     pub force_max_n: f64,
     pub torque_max_nm: f64,
     /// Task-space half-widths `[m, m, m, rad, rad, rad]`.

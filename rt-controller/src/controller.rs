@@ -213,7 +213,7 @@ impl Controller {
                 damping_max: params.dls_damping_max,
                 sigma_threshold: params.dls_sigma_threshold,
             },
-            models: [ArmModel::vs068(); NUM_ARMS],
+            models: params.arm_models,
             camera_from_base,
             mode: ControllerMode::Idle,
             hold_reason: HoldReason::Operator,

@@ -622,13 +622,13 @@ mod tests {
 
     /// J3 at which the forearm (with its elbow offset) lines up with the upper arm.
     fn elbow_stretched() -> f64 {
-        hal::kinematics::ELBOW_OFFSET_M.atan2(hal::kinematics::FOREARM_M)
+        hal::kinematics::handcoded::ELBOW_OFFSET_M.atan2(hal::kinematics::handcoded::FOREARM_M)
     }
 
     /// Random joint vectors within the limits; every third one with the wrist (q5), the
     /// elbow (q3) or both put at or near their singularity.
     fn configurations(n: usize) -> Vec<[f64; 6]> {
-        let lim = hal::kinematics::JointLimits::VS068;
+        let lim = *hal::kinematics::ArmModel::vs068().limits();
         let near = [0.0, 1e-12, -1e-9, 1e-6, -1e-4, 1e-3, -0.01, 0.03];
         let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
         let mut out = Vec::with_capacity(n);

@@ -120,7 +120,7 @@ mod tests {
             let q = model
                 .ik_pose(&pose, &reference::ik_seed(&pose), &IkOptions::default())
                 .expect("reachable");
-            let in_cell = ArmModel::with_mounting(base_in_cell(arm)).fk(&q);
+            let in_cell = ArmModel::vs068().with_mounting(base_in_cell(arm)).fk(&q);
             let p = in_cell.translation.vector;
             let pad = pad_ref_cell_m(arm);
             assert!((p - Vector3::new(pad[0], pad[1], PAD_THICKNESS_M)).norm() < 1e-9);

@@ -196,7 +196,7 @@ impl<C: ContactModel> World<C> {
                 return Err(bad(
                     "initial_q_rad",
                     q[j],
-                    "the joint position limits of hal::kinematics::JointLimits::VS068",
+                    "the arm's joint position limits (hal/robots/vs068.urdf)",
                 ));
             }
         }

@@ -4,3 +4,4 @@ pub mod bench_servo;
 pub mod collect;
 pub mod demo;
 pub mod operator;
+pub mod robot;
