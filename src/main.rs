@@ -28,6 +28,8 @@ enum Command {
     /// Latency benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The operator's commands to running processes: status, arm, servo, stop, ...
+    Ctl(cli::ctl::Args),
     /// An arm's URDF chain: forward kinematics, Jacobian, and a configuration's arms checked.
     #[command(subcommand)]
     Robot(cli::robot::Command),
@@ -55,6 +57,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Infer(args)) => cli::bench_infer::run(args),
         Command::Bench(BenchCommand::Servo(args)) => cli::bench_servo::run(args),
         Command::Robot(cmd) => cli::robot::run(cmd),
+        Command::Ctl(args) => cli::ctl::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }
 }

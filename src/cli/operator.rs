@@ -6,7 +6,7 @@ use iceoryx2::prelude::Node;
 use ipc_types::node::{self, ReqRes, Svc};
 use ipc_types::services::{CONTROLLER_COMMAND, PERCEPTION_COMMAND};
 use ipc_types::{
-    CommandKind, CommandReply, ControllerMode, OperatorCommand, Pose, RejectReason, ServoLaw,
+    CommandKind, CommandReply, ControllerMode, OperatorCommand, Pose, RejectReason, ServoLaw, fault,
 };
 use std::time::{Duration, Instant};
 
@@ -52,6 +52,73 @@ fn reason_name(code: u32) -> &'static str {
     }
 }
 
+/// The names of the [`fault`] bits set in `bits`.
+pub fn fault_names(bits: u32) -> Vec<&'static str> {
+    [
+        (fault::DRIVE_FAULT, "drive_fault"),
+        (fault::FORCE_LIMIT, "force_limit"),
+        (fault::OVERRUNS, "overruns"),
+        (fault::HAL_ERROR, "hal_error"),
+        (fault::FT_SENSOR, "ft_sensor"),
+        (fault::NON_FINITE_STATE, "non_finite_state"),
+        (fault::JOINT_LIMIT, "joint_limit"),
+    ]
+    .iter()
+    .filter(|(b, _)| bits & b != 0)
+    .map(|(_, n)| *n)
+    .collect()
+}
+
+/// What a refusal of `kind` by `to` means for the person who sent it, and what to do.
+pub fn refusal(to: To, kind: CommandKind, reply: &CommandReply) -> String {
+    use CommandKind as K;
+    use ControllerMode as M;
+    let mode = ControllerMode::from_code(reply.mode);
+    let mode_name = mode.map_or("?", |m| m.name());
+    let why = match (to, reply.reason, kind, mode) {
+        (_, r, _, _) if r == RejectReason::SchemaMismatch as u32 => {
+            "the process was built from another vservo version: rebuild both from the same source"
+                .to_owned()
+        }
+        (_, r, _, _) if r == RejectReason::UnknownCode as u32 => {
+            "the process does not know this command or law (another vservo version?)".to_owned()
+        }
+        (To::Perception, r, K::CaptureTarget, _) if r == RejectReason::NotReady as u32 => {
+            "perception is not ready: no model loaded (perception run --model DIR), no camera frame yet, or no robot state for the frame's wrench".to_owned()
+        }
+        (To::Perception, _, _, _) => {
+            "perception answers only ping and capture-target; the others go to the controller"
+                .to_owned()
+        }
+        (_, r, K::Arm, Some(M::Idle)) if r == RejectReason::NotReady as u32 => {
+            "a drive reports Fault: reset it first (vservo ctl reset)".to_owned()
+        }
+        (_, r, K::Servo, _) if r == RejectReason::NotReady as u32 => {
+            "not ready: the drives are not enabled yet, the arm pose is not known, or (CNN) a force/torque sensor has not delivered a sample; try again in a moment".to_owned()
+        }
+        (_, r, K::Servo, _) if r == RejectReason::BadArgument as u32 => {
+            "a goal pose is not finite or lies outside the configured task space".to_owned()
+        }
+        (_, _, _, Some(M::Fault)) => format!(
+            "the controller is in fault ({}): reset it first (vservo ctl reset)",
+            fault_names(reply.fault_bits).join(", ")
+        ),
+        (_, _, K::Servo, Some(M::Idle)) => "the drives are disabled: arm first (vservo ctl arm)".to_owned(),
+        (_, _, K::Servo, Some(M::Servoing)) => {
+            "another law is servoing: stop it first (vservo ctl stop)".to_owned()
+        }
+        (_, _, K::Disarm, Some(M::Servoing)) => {
+            "disarming moving arms would drop them: stop first (vservo ctl stop)".to_owned()
+        }
+        (_, _, K::Reset, _) => format!("nothing to reset in mode {mode_name}: no fault is latched"),
+        (_, _, K::CaptureTarget, _) => {
+            "capture-target goes to perception, not the controller".to_owned()
+        }
+        _ => format!("{} in mode {mode_name}", reason_name(reply.reason)),
+    };
+    format!("{to:?} refused {kind:?} (mode {mode_name}): {why}")
+}
+
 impl Operator {
     /// Opens both command services on `node`.
     ///
@@ -80,7 +147,20 @@ impl Operator {
     ///
     /// # Errors
     /// When no reply comes within the timeout.
-    pub fn send(&mut self, to: To, mut cmd: OperatorCommand) -> anyhow::Result<CommandReply> {
+    pub fn send(&mut self, to: To, cmd: OperatorCommand) -> anyhow::Result<CommandReply> {
+        self.send_within(to, cmd, REPLY_TIMEOUT)
+    }
+
+    /// [`Self::send`] with its own reply timeout.
+    ///
+    /// # Errors
+    /// When no reply comes within `timeout`.
+    pub fn send_within(
+        &mut self,
+        to: To,
+        mut cmd: OperatorCommand,
+        timeout: Duration,
+    ) -> anyhow::Result<CommandReply> {
         self.seq += 1;
         cmd.seq = self.seq;
         let client = match to {
@@ -89,11 +169,11 @@ impl Operator {
         };
         let start = Instant::now();
         // The server may not be connected yet right after start-up: resend until answered.
-        while start.elapsed() < REPLY_TIMEOUT {
+        while start.elapsed() < timeout {
             let pending = client
                 .send_copy(cmd)
                 .map_err(|e| anyhow::anyhow!("sending a command: {e:?}"))?;
-            let resend_at = Instant::now() + Duration::from_millis(200);
+            let resend_at = Instant::now() + Duration::from_millis(200).min(timeout);
             while Instant::now() < resend_at {
                 if let Some(reply) = pending
                     .receive()
@@ -105,7 +185,7 @@ impl Operator {
             }
         }
         bail!(
-            "{to:?} did not answer command {} within {REPLY_TIMEOUT:?}",
+            "{to:?} did not answer command {} within {timeout:?}",
             cmd.kind
         )
     }
@@ -119,13 +199,10 @@ impl Operator {
             .send(to, cmd)
             .with_context(|| format!("{to:?}: command {}", cmd.kind))?;
         if reply.accepted == 0 {
-            let kind = CommandKind::from_code(cmd.kind).map_or("?".into(), |k| format!("{k:?}"));
-            let mode = ControllerMode::from_code(reply.mode).map_or("?", |m| m.name());
-            bail!(
-                "{to:?} refused {kind}: {} (mode {mode}, fault bits {:#x})",
-                reason_name(reply.reason),
-                reply.fault_bits
-            );
+            match CommandKind::from_code(cmd.kind) {
+                Some(kind) => bail!("{}", refusal(to, kind, &reply)),
+                None => bail!("{to:?} refused command code {}", cmd.kind),
+            }
         }
         Ok(reply)
     }
