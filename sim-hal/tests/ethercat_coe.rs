@@ -14,7 +14,7 @@ use ethercat_soem_ctx::{Ctx, ErrType};
 use hal::canopen::od::{ObjectAddr, PdoKind, PdoMapping};
 use hal::canopen::sdo::{AbortCode, Progress, SdoClient, SdoError};
 use hal::ethercat::coe::{self, CoeService};
-use hal::ethercat::{DRIVE_TXPDO, Scaling, SlaveIdentity};
+use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, Scaling, SlaveIdentity};
 use sim_hal::ethercat::esc::{al, al_code};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use sim_hal::ethercat::socket::RawSocket;
@@ -212,8 +212,17 @@ fn soem_reads_and_writes_the_drives_objects_over_coe() {
     assert_eq!(seg.stats().unsupported, 0);
 }
 
+fn open_drives_only(ns: &Arc<VethNetns>) -> Result<hal::ethercat::master::EthercatBus, String> {
+    in_netns(ns, || {
+        let mut cfg = hal::ethercat::master::MasterConfig::sim(MASTER_IF);
+        cfg.layout = hal::ethercat::master::Layout::drives_only();
+        cfg.receive_timeout = Duration::from_millis(50);
+        hal::ethercat::master::EthercatBus::open(cfg).map_err(|e| e.to_string())
+    })
+}
+
 #[test]
-fn a_drive_whose_default_mapping_differs_is_refused_by_the_master_naming_its_sizes() {
+fn drives_that_boot_with_another_mapping_are_remapped_by_the_master_and_reach_op() {
     let Some(ns) = netns_or_skip("map") else {
         return;
     };
@@ -221,25 +230,65 @@ fn a_drive_whose_default_mapping_differs_is_refused_by_the_master_naming_its_siz
         &ns,
         Segment::drives_only(Scaling::default()).with_drive_defaults(DriveDefaults::Vendor),
     );
-    let err = in_netns(&ns, || {
-        let mut cfg = hal::ethercat::master::MasterConfig::sim(MASTER_IF);
-        cfg.layout = hal::ethercat::master::Layout::drives_only();
-        cfg.receive_timeout = Duration::from_millis(50);
-        hal::ethercat::master::EthercatBus::open(cfg)
-            .expect_err("SOEM read a 10-byte TxPDO over CoE")
-    });
-    let msg = err.to_string();
-    assert!(
-        msg.contains("slave 1 (drive): 8 output and 10 input bytes mapped, expected 8 and 14"),
-        "{msg}"
-    );
-    // SOEM sized the process data from the CoE objects, not the SII: 0x1C00:00, :03, :04,
-    // then per direction the assignment's sub 0 and 1, the mapping's sub 0 and its entries
-    // (4 RxPDO, 5 TxPDO): 18 SDO uploads answered by every drive.
+    {
+        let seg = lock(&emulator.segment);
+        for s in seg.slaves() {
+            let od = s.coe().expect("CoE").od();
+            assert!(!od.is_image_layout(PdoKind::Tx), "boots with its own TxPDO");
+        }
+    }
+    let bus = open_drives_only(&ns).expect("the master remaps every drive over CoE");
     let seg = lock(&emulator.segment);
     for (k, s) in seg.slaves().iter().enumerate() {
-        assert_eq!(s.mailbox_answers(), 18, "drive {}", k + 1);
+        let od = s.coe().expect("CoE").od();
+        assert!(
+            od.is_image_layout(PdoKind::Tx) && od.is_image_layout(PdoKind::Rx),
+            "drive {} holds hal's mapping",
+            k + 1
+        );
+        // Per direction the CiA 301 downloads (assignment 0, mapping 0, entries, count,
+        // assignment, count) and their read-back; then SOEM sizing the PDOs from CoE:
+        // 0x1C00:00, :03, :04, and per direction assignment :00, :01, mapping :00, entries.
+        let rx = DRIVE_RXPDO.entries.len();
+        let tx = DRIVE_TXPDO.entries.len();
+        let downloads = (rx + 5) + (tx + 5);
+        let readbacks = (rx + 3) + (tx + 3);
+        let soem = 3 + (3 + rx) + (3 + tx);
+        assert_eq!(
+            s.mailbox_answers(),
+            (downloads + readbacks + soem) as u64,
+            "drive {}",
+            k + 1
+        );
     }
+    drop(seg);
+    drop(bus);
+}
+
+#[test]
+fn an_sdo_abort_while_remapping_stops_start_up_naming_slave_object_value_and_abort() {
+    let Some(ns) = netns_or_skip("abort") else {
+        return;
+    };
+    let mut segment =
+        Segment::drives_only(Scaling::default()).with_drive_defaults(DriveDefaults::Vendor);
+    // Drive 3 cannot map its velocity actual value (an object the controller needs).
+    let entry = ObjectAddr::new(0x1A00, 3);
+    segment.slaves_mut()[2]
+        .coe_mut()
+        .expect("CoE")
+        .od_mut()
+        .refuse_downloads(entry, AbortCode::OBJECT_CANNOT_BE_MAPPED);
+    let _emulator = Emulator::start(&ns, segment);
+    let msg = open_drives_only(&ns).expect_err("the abort stops start-up");
+    assert_eq!(
+        msg,
+        format!(
+            "EtherCAT slave 3 (drive): SDO download of 0x1a00:03 = 0x606c0020 failed: {}",
+            AbortCode::OBJECT_CANNOT_BE_MAPPED
+        )
+    );
+    assert!(msg.contains("0x06040041"), "{msg}");
 }
 
 // --- hal's SDO client against the emulator through Segment::process, no socket ---

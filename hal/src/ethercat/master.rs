@@ -5,9 +5,15 @@
 //! is not the configured cell:
 //! 1. `ecx_init` on the interface, `ecx_config_init` (enumeration, station addresses, SII);
 //! 2. the slave count and each slave's vendor id and product code against [`Layout`];
-//! 3. `ecx_config_map_group` (PDO sizes from the SII, sync managers, FMMUs) and each slave's
-//!    mapped sizes against the layout of [`super`];
-//! 4. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
+//! 3. in PRE-OP, each drive that speaks CoE gets the layout's PDO mapping and assignment
+//!    written over SDO (CiA 301's sequence: assignment count 0, mapping count 0, the entries,
+//!    the mapping count, the assignment, its count) and read back: a drive boots with its own
+//!    default mapping, which need not be the controller's. An abort or a read-back that differs
+//!    stops start-up naming the slave, the object, what was written and what came back;
+//! 4. `ecx_config_map_group` (PDO sizes from the CoE objects, or the SII of a slave without a
+//!    mailbox, sync managers, FMMUs) and each slave's mapped sizes against the layout of
+//!    [`super`];
+//! 5. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
 //!
 //! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map, sends one
 //! process-data frame (one LRW), waits for it up to [`MasterConfig::receive_timeout`], checks
@@ -36,7 +42,14 @@
 //! # Licence
 //! SOEM is GPL-2.0-only: a binary built with this feature and distributed is GPL-2.0.
 
-use super::{DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, FT_INPUT_BYTES, Scaling, SlaveIdentity};
+use super::{
+    DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, Pdo, Scaling,
+    SlaveIdentity,
+};
+use crate::canopen::od::{
+    ObjectAddr, PdoMapping, RXPDO_ASSIGN, RXPDO_MAPPING_BASE, TXPDO_ASSIGN, TXPDO_MAPPING_BASE,
+};
+use crate::canopen::sdo::AbortCode;
 use crate::{CellBus, Error, ErrorKind};
 use ethercat_soem_ctx::Ctx;
 use ipc_types::bus::{BusInputs, BusOutputs};
@@ -52,6 +65,10 @@ const STATE_ERROR: u16 = 0x10;
 const STATE_ACK: u16 = STATE_ERROR;
 /// Slaves SOEM's context can hold (`EC_MAX_SLAVE` of ethercat-soem-ctx, entry 0 is the master's).
 const MAX_SLAVES: u16 = 199;
+/// CoE in a slave's SII mailbox protocols word (ETG.2010).
+const MBX_PROTO_COE: u16 = 0x0004;
+/// How long one SDO request of the start-up configuration may take.
+const SDO_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// Where each device sits on the segment and what it must be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -185,6 +202,30 @@ pub enum EthercatError {
         state: u16,
         al_status_code: u16,
     },
+    /// An SDO of the start-up configuration was aborted or not answered.
+    #[error("EtherCAT slave {position} ({role}): SDO {operation} of {object}{data} failed: {why}")]
+    Sdo {
+        position: u16,
+        role: &'static str,
+        operation: &'static str,
+        object: ObjectAddr,
+        /// What was written (`" = 0x..."`), empty for an upload.
+        data: String,
+        /// The abort code by name, or that no answer came.
+        why: String,
+        abort: Option<AbortCode>,
+    },
+    /// An object of the start-up configuration reads back other than what was written.
+    #[error(
+        "EtherCAT slave {position} ({role}): {object} reads back {read} after {wrote} was written"
+    )]
+    ReadBack {
+        position: u16,
+        role: &'static str,
+        object: ObjectAddr,
+        wrote: String,
+        read: String,
+    },
     /// A configuration value is out of range.
     #[error("EtherCAT layout: {0}")]
     Layout(String),
@@ -201,9 +242,11 @@ impl Error for EthercatError {
         match self {
             Self::Interface { .. } => ErrorKind::Disconnected,
             Self::NoFrame { .. } => ErrorKind::Timeout,
-            Self::WorkingCounter { .. } | Self::Mapping { .. } | Self::Identity { .. } => {
-                ErrorKind::Protocol
-            }
+            Self::WorkingCounter { .. }
+            | Self::Mapping { .. }
+            | Self::Identity { .. }
+            | Self::Sdo { .. }
+            | Self::ReadBack { .. } => ErrorKind::Protocol,
             Self::State { .. } => ErrorKind::DeviceFault,
             Self::SlaveCount { .. } | Self::Layout(_) => ErrorKind::InvalidInput,
         }
@@ -312,6 +355,21 @@ impl EthercatBus {
                     found_vendor: s.eep_man(),
                     found_product: s.eep_id(),
                 });
+            }
+        }
+        // In PRE-OP since ecx_config_init: the drives' PDOs over CoE, before SOEM sizes them.
+        for (position, (role, _)) in roles.iter().enumerate().skip(1) {
+            let position = position as u16;
+            if *role == "drive"
+                && ctx.slaves()[usize::from(position)].mbx_proto() & MBX_PROTO_COE != 0
+            {
+                let mut sdo = Sdo {
+                    ctx: &mut ctx,
+                    position,
+                    role,
+                };
+                sdo.map_pdo(RXPDO_ASSIGN, RXPDO_MAPPING_BASE, &DRIVE_RXPDO)?;
+                sdo.map_pdo(TXPDO_ASSIGN, TXPDO_MAPPING_BASE, &DRIVE_TXPDO)?;
             }
         }
         let _io_bytes = ctx.config_map_group(0);
@@ -546,6 +604,127 @@ impl CellBus for EthercatBus {
 }
 
 /// Role and identity of every position, index 0 unused.
+/// SDO access to one slave in PRE-OP through SOEM's mailbox functions, for start-up only.
+struct Sdo<'a> {
+    ctx: &'a mut Ctx,
+    position: u16,
+    role: &'static str,
+}
+
+impl Sdo<'_> {
+    /// The abort SOEM recorded for the last request, draining its error list.
+    fn abort(&mut self) -> Option<AbortCode> {
+        let mut abort = None;
+        while let Some(e) = self.ctx.pop_error() {
+            if e.abort_code != 0 {
+                abort = Some(AbortCode(e.abort_code as u32));
+            }
+        }
+        abort
+    }
+
+    fn failed(
+        &mut self,
+        operation: &'static str,
+        object: ObjectAddr,
+        data: &[u8],
+    ) -> EthercatError {
+        let abort = self.abort();
+        EthercatError::Sdo {
+            position: self.position,
+            role: self.role,
+            operation,
+            object,
+            data: if data.is_empty() {
+                String::new()
+            } else {
+                format!(" = {}", hex(data))
+            },
+            why: abort.map_or_else(
+                || format!("no answer within {} ms", SDO_TIMEOUT.as_millis()),
+                |a| a.to_string(),
+            ),
+            abort,
+        }
+    }
+
+    fn download(&mut self, object: ObjectAddr, data: &[u8]) -> Result<(), EthercatError> {
+        let _ = self.abort();
+        let wkc = self.ctx.sdo_write(
+            self.position,
+            object.index,
+            object.sub,
+            false,
+            data,
+            SDO_TIMEOUT,
+        );
+        if wkc <= 0 || self.ctx.is_err() {
+            return Err(self.failed("download", object, data));
+        }
+        Ok(())
+    }
+
+    /// The object's bytes (at most 4: the mapping and assignment entries).
+    fn upload(&mut self, object: ObjectAddr) -> Result<Vec<u8>, EthercatError> {
+        let _ = self.abort();
+        let mut buf = [0u8; 4];
+        let (wkc, got) = self.ctx.sdo_read(
+            self.position,
+            object.index,
+            object.sub,
+            false,
+            &mut buf,
+            SDO_TIMEOUT,
+        );
+        let got = got.to_vec();
+        if wkc <= 0 || self.ctx.is_err() {
+            return Err(self.failed("upload", object, &[]));
+        }
+        Ok(got)
+    }
+
+    /// Writes `pdo` as mapping object `mapping` and assigns it alone to `assign`, the CiA 301
+    /// way, then reads every written object back.
+    fn map_pdo(&mut self, assign: u16, mapping: u16, pdo: &Pdo) -> Result<(), EthercatError> {
+        let m = PdoMapping::of(pdo);
+        let mut written: Vec<(ObjectAddr, Vec<u8>)> = Vec::new();
+        let mut put = |s: &mut Self, object: ObjectAddr, data: &[u8]| {
+            s.download(object, data)?;
+            written.retain(|(o, _)| *o != object);
+            written.push((object, data.to_vec()));
+            Ok::<(), EthercatError>(())
+        };
+        put(self, ObjectAddr::new(assign, 0), &[0])?;
+        for (object, data, n) in m.downloads(mapping) {
+            put(self, object, &data[..n])?;
+        }
+        put(self, ObjectAddr::new(assign, 1), &mapping.to_le_bytes())?;
+        put(self, ObjectAddr::new(assign, 0), &[1])?;
+        for (object, wrote) in &written {
+            let read = self.upload(*object)?;
+            if read.len() < wrote.len() || read[..wrote.len()] != wrote[..] {
+                return Err(EthercatError::ReadBack {
+                    position: self.position,
+                    role: self.role,
+                    object: *object,
+                    wrote: hex(wrote),
+                    read: hex(&read),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Little-endian bytes as the number they encode, `0x...`.
+fn hex(data: &[u8]) -> String {
+    let mut s = String::from("0x");
+    for b in data.iter().rev() {
+        s += &format!("{b:02x}");
+    }
+    s
+}
+
 fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
     let mut v = vec![("master", layout.drive_identity); layout.slave_count() + 1];
     for arm in &layout.drive_positions {

@@ -153,6 +153,8 @@ pub struct DriveOd {
     spec: CoeSpec,
     /// The AL state the slave is in (set by the ESC before each request).
     al_state: u8,
+    /// An injected fault: every SDO download to this object is aborted with this code.
+    refused: Option<(ObjectAddr, AbortCode)>,
 }
 
 fn mapping_object(kind: PdoKind) -> u16 {
@@ -253,7 +255,14 @@ impl DriveOd {
             table: t,
             spec,
             al_state: 0x01,
+            refused: None,
         }
+    }
+
+    /// A fault for tests and drills: from now on every SDO download to `addr` is aborted with
+    /// `code` (a drive that refuses, say, a mapping entry it cannot map).
+    pub fn refuse_downloads(&mut self, addr: ObjectAddr, code: AbortCode) {
+        self.refused = Some((addr, code));
     }
 
     /// Sets the AL state the next requests see.
@@ -416,6 +425,11 @@ impl ObjectDictionary for DriveOd {
     }
 
     fn write(&mut self, addr: ObjectAddr, data: &[u8]) -> Result<(), AbortCode> {
+        if let Some((a, code)) = self.refused
+            && a == addr
+        {
+            return Err(code);
+        }
         match addr.index {
             0x1600 | 0x1A00 | RXPDO_ASSIGN | TXPDO_ASSIGN => self.write_pdo_config(addr, data),
             0x6060 => {

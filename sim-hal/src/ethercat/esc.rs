@@ -204,6 +204,11 @@ impl Esc {
         self.mailbox.as_ref().map(|m| &m.coe)
     }
 
+    /// The CoE endpoint, to change its dictionary (fault injection).
+    pub fn coe_mut(&mut self) -> Option<&mut CoeSlave> {
+        self.mailbox.as_mut().map(|m| &mut m.coe)
+    }
+
     /// Mailbox requests answered so far.
     pub fn mailbox_answers(&self) -> u64 {
         self.mailbox.as_ref().map_or(0, |m| m.answered)

@@ -243,6 +243,11 @@ impl Segment {
         &self.slaves
     }
 
+    /// The slaves, in wire order, to change (fault injection).
+    pub fn slaves_mut(&mut self) -> &mut [Esc] {
+        &mut self.slaves
+    }
+
     /// Traffic counters.
     pub fn stats(&self) -> SegmentStats {
         self.stats
