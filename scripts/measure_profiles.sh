@@ -12,6 +12,10 @@
 # (default 3), the settings taking turns in each round, so that the machine's drift falls on all
 # of them alike. Results: OUT/build.tsv and OUT/bench.tsv (one line per benchmark, setting and
 # round: criterion's median in ns), and the criterion logs. Nothing else may build meanwhile.
+#
+# Environment: BENCH_ARGS, extra criterion options for every benchmark run (for example
+# "--warm-up-time 1 --measurement-time 3"); SKIP_BUILD=1 runs the benchmark rounds alone on the
+# target directories and benches-SETTING.txt lists of an earlier run in OUT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: scripts/measure_profiles.sh OUT [ROUNDS]}
@@ -37,6 +41,7 @@ use() {
 
 now() { date +%s.%N; }
 
+if [ "${SKIP_BUILD:-0}" != 1 ]; then
 printf 'setting\tclean_build_s\trebuild_after_touch_s\tvservo_bytes\tperception_bytes\trt_controller_bytes\n' >"$out/build.tsv"
 for s in "${settings[@]}"; do
     use "$s"
@@ -57,6 +62,7 @@ for l in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and "bench" in m["target"]["kind"]:
         print(m["target"]["name"], m["executable"])' >"$out/benches-$s.txt"
 done
+fi
 
 printf 'benchmark\tsetting\tround\tmedian_ns\n' >"$out/bench.tsv"
 for r in $(seq 1 "$rounds"); do
@@ -64,7 +70,8 @@ for r in $(seq 1 "$rounds"); do
         use "$s"
         while read -r name exe; do
             # criterion writes its estimates under the target directory's criterion/ folder
-            (cd "$CARGO_TARGET_DIR" && "$exe" --bench --noplot) >"$out/bench-$name-$s-$r.log" 2>&1
+            # shellcheck disable=SC2086 # BENCH_ARGS is a list of options
+            (cd "$CARGO_TARGET_DIR" && "$exe" --bench --noplot ${BENCH_ARGS:-}) >"$out/bench-$name-$s-$r.log" 2>&1
             python3 - "$CARGO_TARGET_DIR/criterion" "$s" "$r" >>"$out/bench.tsv" <<'EOF'
 import json, pathlib, sys
 root, setting, rnd = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3]
