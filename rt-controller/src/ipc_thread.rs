@@ -190,11 +190,16 @@ impl ThreadedIpc {
                         token += 1;
                         cmd_w.write((token, *cmd));
                         let t0 = Instant::now();
-                        while t0.elapsed() < COMMAND_TIMEOUT && !stop_h.load(Ordering::Relaxed) {
+                        loop {
+                            // The reply first: a Shutdown's reply is written in the cycle that
+                            // takes it, and the loop may stop right after.
                             if let Some((t, r)) = reply_r.read()
                                 && t == token
                             {
                                 return r;
+                            }
+                            if t0.elapsed() >= COMMAND_TIMEOUT || stop_h.load(Ordering::Relaxed) {
+                                break;
                             }
                             std::thread::sleep(poll);
                         }

@@ -262,6 +262,9 @@ fn status(n: &Node<Svc>, watch_mode: bool, json: bool, prefix: &str) -> anyhow::
     let mut op = Operator::open(n)?;
     let stop = node::install_stop_handlers();
     loop {
+        // Only what arrives from now on: a controller that died must not look alive.
+        w.last_status = None;
+        w.last_state = None;
         if !w.wait(STATUS_TIMEOUT)? {
             bail!(
                 "no status from rt-controller within {STATUS_TIMEOUT:?} in process group '{prefix}': is it running (with --prefix {prefix})?"

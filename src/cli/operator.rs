@@ -116,7 +116,11 @@ pub fn refusal(to: To, kind: CommandKind, reply: &CommandReply) -> String {
         }
         _ => format!("{} in mode {mode_name}", reason_name(reply.reason)),
     };
-    format!("{to:?} refused {kind:?} (mode {mode_name}): {why}")
+    match to {
+        // Perception has no mode: its replies carry 0.
+        To::Perception => format!("{to:?} refused {kind:?}: {why}"),
+        To::Controller => format!("{to:?} refused {kind:?} (mode {mode_name}): {why}"),
+    }
 }
 
 impl Operator {
@@ -168,18 +172,26 @@ impl Operator {
             To::Perception => &self.perception,
         };
         let start = Instant::now();
-        // The server may not be connected yet right after start-up: resend until answered.
+        // The server may not be connected yet right after start-up: resend until answered. A
+        // busy process may also answer the first send late, and refuse the resend of a command
+        // it already took (a second Shutdown): every send stays pending, and the oldest reply
+        // wins, as the process answers in order.
+        let mut pending = Vec::new();
         while start.elapsed() < timeout {
-            let pending = client
-                .send_copy(cmd)
-                .map_err(|e| anyhow::anyhow!("sending a command: {e:?}"))?;
+            pending.push(
+                client
+                    .send_copy(cmd)
+                    .map_err(|e| anyhow::anyhow!("sending a command: {e:?}"))?,
+            );
             let resend_at = Instant::now() + Duration::from_millis(200).min(timeout);
             while Instant::now() < resend_at {
-                if let Some(reply) = pending
-                    .receive()
-                    .map_err(|e| anyhow::anyhow!("receiving a reply: {e:?}"))?
-                {
-                    return Ok(*reply);
+                for p in &pending {
+                    if let Some(reply) = p
+                        .receive()
+                        .map_err(|e| anyhow::anyhow!("receiving a reply: {e:?}"))?
+                    {
+                        return Ok(*reply);
+                    }
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
