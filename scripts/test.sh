@@ -52,4 +52,6 @@ cargo clippy -p hal --features socketcan --all-targets -- -D warnings
 # the tests, or cargo would rebuild the binary without them).
 cargo build --workspace --bins --features rt-controller/ethercat,rt-controller/can
 cargo test --workspace --features rt-controller/ethercat,rt-controller/can
-cargo bench --workspace --no-run
+# Every benchmark once, in criterion's test mode (a broken set-up fails here, not only when
+# someone measures); the EtherCAT exchange bench skips without a network namespace.
+cargo bench --workspace -- --test

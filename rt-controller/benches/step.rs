@@ -187,11 +187,17 @@ fn bench(cr: &mut Criterion) {
     cr.bench_function("fk_jacobian_one_arm_handcoded", |b| {
         b.iter(|| black_box(handcoded::fk_and_jacobian(black_box(&q))))
     });
-    assert_eq!(
-        c.mode(),
-        ipc_types::ControllerMode::Servoing,
-        "benchmarked the servo path"
-    );
+    // A measurement runs each step millions of times with corrections arriving: the loop must
+    // still be servoing at the end, or the figures were of another path. Criterion's test mode
+    // (`-- --test`, the suite's one pass of every bench) runs each closure once, too few cycles
+    // for the law to get going after the moving arms' first jump: there the check says nothing.
+    if !std::env::args().any(|a| a == "--test") {
+        assert_eq!(
+            c.mode(),
+            ipc_types::ControllerMode::Servoing,
+            "benchmarked the servo path"
+        );
+    }
 }
 
 criterion_group!(benches, bench);
