@@ -160,6 +160,23 @@ fn pose_errors(pos: &[f64], rot: &[[f64; 3]; 3], indep: &M4) -> (f64, f64) {
     (dp, (dr / 2.0).sqrt())
 }
 
+/// `vservo robot VERB --json` of `arm` on the joint vectors in `file`.
+fn batch(arm: &Arm, verb: &str, file: &Path) -> std::process::Output {
+    vservo(&[
+        "robot",
+        verb,
+        "--urdf",
+        arm.urdf.to_str().expect("utf-8"),
+        "--base",
+        arm.base,
+        "--tip",
+        arm.tip,
+        "--joints-file",
+        file.to_str().expect("utf-8"),
+        "--json",
+    ])
+}
+
 fn by_name(names: &[String], q: &[f64; 6]) -> HashMap<String, f64> {
     names.iter().cloned().zip(q.iter().copied()).collect()
 }
@@ -172,19 +189,7 @@ fn fk_agrees_with_an_independent_fk_on_four_arms() {
         let file = d.join(format!("q{k}.csv"));
         write_vectors(&file, &qs);
         let urdf_text = std::fs::read_to_string(&arm.urdf).expect("urdf");
-        let out = vservo(&[
-            "robot",
-            "fk",
-            "--urdf",
-            arm.urdf.to_str().expect("utf-8"),
-            "--base",
-            arm.base,
-            "--tip",
-            arm.tip,
-            "--joints-file",
-            file.to_str().expect("utf-8"),
-            "--json",
-        ]);
+        let out = batch(arm, "fk", &file);
         let poses = json_lines(&out);
         assert_eq!(poses.len(), qs.len(), "{}: one pose per vector", arm.name);
         let (mut wp, mut wq, mut wr) = (0.0f64, 0.0f64, 0.0f64);
@@ -222,19 +227,7 @@ fn jacobian_matches_finite_differences_of_the_independent_fk() {
         let file = d.join(format!("q{k}.csv"));
         write_vectors(&file, &qs);
         let urdf_text = std::fs::read_to_string(&arm.urdf).expect("urdf");
-        let out = vservo(&[
-            "robot",
-            "jacobian",
-            "--urdf",
-            arm.urdf.to_str().expect("utf-8"),
-            "--base",
-            arm.base,
-            "--tip",
-            arm.tip,
-            "--joints-file",
-            file.to_str().expect("utf-8"),
-            "--json",
-        ]);
+        let out = batch(arm, "jacobian", &file);
         let js = json_lines(&out);
         assert_eq!(js.len(), qs.len());
         for (q, j) in qs.iter().zip(&js) {

@@ -189,7 +189,12 @@ impl ArmModel {
         static VS068: OnceLock<ArmModel> = OnceLock::new();
         *VS068.get_or_init(|| {
             // The embedded file is checked by this module's tests: it cannot fail at run time.
-            Self::from_description(&vs068_description(CELL_TOOL_Z_M), VS068_ACC_MAX_RAD_S2)
+            let opts = LoadOptions {
+                tool: Isometry3::translation(0.0, 0.0, CELL_TOOL_Z_M),
+                ..LoadOptions::default()
+            };
+            vs068_description(&opts)
+                .and_then(|d| Self::from_description(&d, VS068_ACC_MAX_RAD_S2))
                 .unwrap_or_else(|e| panic!("{e}"))
         })
     }
@@ -328,18 +333,14 @@ impl ArmModel {
     }
 }
 
-/// The description of the shipped VS-068 ([`VS068_URDF_PATH`]) with a tool `tool_z_m` along
-/// the flange's z axis (0 for DENSO's flange face, [`CELL_TOOL_Z_M`] for the cell's).
+/// The description of the shipped VS-068 ([`VS068_URDF_PATH`], embedded), from `base_link` to
+/// `flange`, with the caller's tool and options (the cell's arm: a [`CELL_TOOL_Z_M`] tool).
 ///
-/// # Panics
-/// Only if the embedded file did not read, which this module's tests rule out.
-pub fn vs068_description(tool_z_m: f64) -> RobotDescription {
-    let opts = LoadOptions {
-        tool: Isometry3::translation(0.0, 0.0, tool_z_m),
-        ..LoadOptions::default()
-    };
-    RobotDescription::from_urdf(VS068_URDF, VS068_URDF_PATH, "base_link", "flange", &opts)
-        .unwrap_or_else(|e| panic!("{e}"))
+/// # Errors
+/// As [`RobotDescription::from_urdf`]: never for the embedded file and no options (this
+/// module's tests), a [`UrdfError`] for options that name what the arm does not have.
+pub fn vs068_description(opts: &LoadOptions<'_>) -> Result<RobotDescription, UrdfError> {
+    RobotDescription::from_urdf(VS068_URDF, VS068_URDF_PATH, "base_link", "flange", opts)
 }
 
 /// Error twist from `current` to `target`: position difference, then the rotation vector of

@@ -1459,14 +1459,7 @@ impl Config {
         };
         let (mut desc, acc, key) = match &arm.urdf {
             None => (
-                RobotDescription::from_urdf(
-                    hal::robot::VS068_URDF,
-                    hal::kinematics::VS068_URDF_PATH,
-                    "base_link",
-                    "flange",
-                    &opts,
-                )
-                .map_err(robot(format!("{p}.model")))?,
+                hal::kinematics::vs068_description(&opts).map_err(robot(format!("{p}.model")))?,
                 VS068_ACC_MAX_RAD_S2,
                 "model",
             ),
