@@ -46,6 +46,10 @@ enum BenchCommand {
     Infer(cli::bench_infer::Args),
     /// Seeded closed-loop episodes in lockstep: the shipped model, the oracle and no-F/T.
     Servo(cli::bench_servo::Args),
+    /// The hard loop's wake-up latency against a timing probe's, sim-world beside both.
+    Loop(cli::bench_loop::Args),
+    /// A frame's way from the camera to the drive, stage by stage, on the real processes.
+    Latency(cli::bench_latency::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -56,6 +60,8 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Ipc(args)) => cli::bench_ipc::run(args),
         Command::Bench(BenchCommand::Infer(args)) => cli::bench_infer::run(args),
         Command::Bench(BenchCommand::Servo(args)) => cli::bench_servo::run(args),
+        Command::Bench(BenchCommand::Loop(args)) => cli::bench_loop::run(args),
+        Command::Bench(BenchCommand::Latency(args)) => cli::bench_latency::run(args),
         Command::Robot(cmd) => cli::robot::run(cmd),
         Command::Ctl(args) => cli::ctl::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),

@@ -4,29 +4,11 @@
 
 mod common;
 
-use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use common::{Proc, unique_prefix};
+use common::{Proc, ctl, text, unique_prefix};
 
 const UP: Duration = Duration::from_secs(30);
-
-fn ctl(prefix: &str, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .arg("ctl")
-        .args(["--prefix", prefix])
-        .args(args)
-        .output()
-        .expect("run vservo ctl")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 /// `ctl status --json` once it answers and `cond` holds, or panics after `timeout`.
 fn status_until(

@@ -15,7 +15,7 @@ mod common;
 use common::cell::Seat;
 use common::{Proc, unique_prefix};
 use hal::kinematics::pose_delta;
-use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, Pose, ServoLaw};
+use ipc_types::{CommandKind, ControllerMode, MAX_ARMS, Pose, ServoLaw};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use std::process::Command;
 use std::time::Duration;
@@ -141,7 +141,7 @@ fn over_ethercat_the_controller_servos_a_killed_one_leaves_the_arms_stopped_and_
     assert!(seat.controller_until_accepted(CommandKind::Servo, ServoLaw::Pbvs, goal, UP));
     assert!(
         seat.wait(UP, |s| s.truth.is_some_and(|t| {
-            (0..NUM_ARMS).all(|a| {
+            (0..MAX_ARMS).all(|a| {
                 let d = pose_delta(&t.flange_pose_base[a], &goal[a]);
                 d[0].abs() < 0.1e-3 && d[1].abs() < 0.1e-3
             })

@@ -5,8 +5,8 @@
 
 mod common;
 
-use common::cell::Seat;
-use common::{Proc, unique_prefix};
+use common::cell::{Seat, fast_ibvs_config, start_cell};
+use common::unique_prefix;
 use hal::kinematics::pose_delta;
 use ipc_types::{CommandKind, ControllerMode, Pose, ServoLaw};
 use std::time::{Duration, Instant};
@@ -28,35 +28,17 @@ fn planar_mm(a: &Pose, b: &Pose) -> f64 {
 #[test]
 fn ibvs_servos_both_arms_on_perceptions_image_features_to_their_goals() {
     // Seed 003's gain (0.04 /s, the shipped one) is a 25-s time constant; 1 /s here.
-    let config = std::env::temp_dir().join(format!("vservo_ibvs_{}.toml", std::process::id()));
-    let text = include_str!("../config/sim.toml");
-    assert!(
-        text.contains("kp = [0.04, 0.04]"),
-        "the shipped IBVS gain moved"
-    );
-    std::fs::write(
-        &config,
-        text.replace("kp = [0.04, 0.04]", "kp = [1.0, 1.0]"),
-    )
-    .unwrap();
-    let config_arg = config.to_string_lossy().into_owned();
-
+    let config = fast_ibvs_config(include_str!("../config/sim.toml"), "ibvs");
     let prefix = unique_prefix("ibvs");
     let mut seat = Seat::open(&prefix);
-    let _world = Proc::spawn("sim-world", &["--prefix", &prefix, "--seed", "4"]);
-    assert!(
-        seat.wait(UP, |s| s.truth.is_some()),
-        "no truth from sim-world"
-    );
-    let _controller = Proc::spawn(
-        "rt-controller",
-        &["--config", &config_arg, "--prefix", &prefix],
-    );
     // No model: perception publishes the features alone (and invalid corrections).
-    let _perception = Proc::spawn("perception", &["run", "--prefix", &prefix]);
-    assert!(
-        seat.wait(UP, |s| s.status.is_some()),
-        "no status from rt-controller"
+    let _cell = start_cell(
+        &mut seat,
+        &prefix,
+        &["--seed", "4"],
+        &config.to_string_lossy(),
+        &[],
+        UP,
     );
     assert!(seat.controller_until_accepted(
         CommandKind::Arm,
@@ -115,7 +97,7 @@ fn ibvs_servos_both_arms_on_perceptions_image_features_to_their_goals() {
         planar_mm(&t[0], &goal[0]),
         planar_mm(&t[1], &goal[1]),
     );
-    // Still in the servo session: servoing, or holding for the next fresh feature.
+    // Still under the law: servoing, or holding for the next fresh feature.
     assert!(
         matches!(
             seat.mode(),

@@ -13,7 +13,7 @@
 
 use anyhow::bail;
 use hal::cell::ArmId;
-use ipc_types::{CommandKind, ControllerMode, NUM_ARMS, OperatorCommand, Pose, ServoLaw};
+use ipc_types::{CommandKind, ControllerMode, MAX_ARMS, OperatorCommand, Pose, ServoLaw};
 use rt_controller::config::Config;
 use rt_controller::controller::Controller;
 use rt_controller::hal_io::HalCell;
@@ -168,7 +168,7 @@ pub fn frame_rows(errs: &[(u64, [f64; 3])], truth: &[[f64; 3]], start_ns: u64) -
             let net = [t[0] + e[0], t[1] + e[1], t[2] + e[2]];
             [
                 t_ns.saturating_sub(start_ns) as f64 * 1e-9,
-                (i % NUM_ARMS) as f64,
+                (i % MAX_ARMS) as f64,
                 t[0] * 1e3,
                 t[1] * 1e3,
                 t[2].to_degrees(),
@@ -187,11 +187,11 @@ pub fn settled_error(errs: &[(u64, [f64; 3])], end_ns: u64, span_s: f64) -> Opti
     let from = end_ns.saturating_sub((span_s * 1e9) as u64);
     let mut out = [0.0f64; 4];
     let mut any = false;
-    for arm in 0..NUM_ARMS {
+    for arm in 0..MAX_ARMS {
         let e: Vec<[f64; 3]> = errs
             .iter()
             .skip(arm)
-            .step_by(NUM_ARMS)
+            .step_by(MAX_ARMS)
             .filter(|(t, _)| *t >= from)
             .map(|(_, e)| *e)
             .collect();
@@ -214,9 +214,9 @@ pub fn settled_error(errs: &[(u64, [f64; 3])], end_ns: u64, span_s: f64) -> Opti
 
 /// Per arm, the translation error in x-y (mm) and the rz error (deg) of the true flange pose
 /// to `target`.
-pub fn errors(world: &World, target: &[Pose; NUM_ARMS]) -> ([f64; NUM_ARMS], [f64; NUM_ARMS]) {
-    let mut mm = [0.0; NUM_ARMS];
-    let mut deg = [0.0; NUM_ARMS];
+pub fn errors(world: &World, target: &[Pose; MAX_ARMS]) -> ([f64; MAX_ARMS], [f64; MAX_ARMS]) {
+    let mut mm = [0.0; MAX_ARMS];
+    let mut deg = [0.0; MAX_ARMS];
     for a in ArmId::ALL {
         let e = criterion::servo_error(&world.flange_pose_base(a), &target[a.index()]);
         (mm[a.index()], deg[a.index()]) = criterion::distance(&e);
@@ -224,7 +224,7 @@ pub fn errors(world: &World, target: &[Pose; NUM_ARMS]) -> ([f64; NUM_ARMS], [f6
     (mm, deg)
 }
 
-fn controller_command(kind: CommandKind, law: ServoLaw, goal: [Pose; NUM_ARMS]) -> OperatorCommand {
+fn controller_command(kind: CommandKind, law: ServoLaw, goal: [Pose; MAX_ARMS]) -> OperatorCommand {
     let mut c = OperatorCommand::new(kind, 0);
     c.law = law as u8;
     c.goal = goal;
@@ -234,7 +234,7 @@ fn controller_command(kind: CommandKind, law: ServoLaw, goal: [Pose; NUM_ARMS]) 
 /// An episode's loop, armed, with the target captured on the flat cloth at the reference pose.
 struct Armed {
     r: LockstepRunner,
-    at_target: [(Planar, Planar); NUM_ARMS],
+    at_target: [(Planar, Planar); MAX_ARMS],
     /// `--record`'s store and its captures so far (the target's).
     stored: Option<StoredImage>,
     captures: Vec<Capture>,
@@ -274,7 +274,7 @@ fn arm_and_capture(
         NoMessages,
         hook,
     );
-    let zero = [Pose::default(); NUM_ARMS];
+    let zero = [Pose::default(); MAX_ARMS];
     r.run_cycles(2);
     // Enable (the drives take a few cycles per CiA 402 step), then let the cloth settle.
     let reply = command(
@@ -316,7 +316,7 @@ fn arm_and_capture(
 
 /// Moves the pads by `moves` (cell frame: dx mm, dy mm, drz deg) with PBVS, until both arms
 /// settle or [`PERTURB_S`], then stops and holds 0.3 s.
-fn perturb(r: &mut LockstepRunner, moves: &[[f64; 3]; NUM_ARMS], seed: u64) -> anyhow::Result<()> {
+fn perturb(r: &mut LockstepRunner, moves: &[[f64; 3]; MAX_ARMS], seed: u64) -> anyhow::Result<()> {
     let goal = perturbed_goals(&r.hook.target, moves);
     let check_every = 100;
     let reply = command(
@@ -334,7 +334,7 @@ fn perturb(r: &mut LockstepRunner, moves: &[[f64; 3]; NUM_ARMS], seed: u64) -> a
     // Until both arms settle at their goals (PBVS's last stage), at most PERTURB_S.
     let mut t = check_every;
     while t < (PERTURB_S * 1e3) as u64
-        && !(0..NUM_ARMS).all(|a| r.controller.laws().pbvs.settled(a))
+        && !(0..MAX_ARMS).all(|a| r.controller.laws().pbvs.settled(a))
     {
         r.run_cycles(check_every);
         t += check_every;
@@ -344,7 +344,7 @@ fn perturb(r: &mut LockstepRunner, moves: &[[f64; 3]; NUM_ARMS], seed: u64) -> a
         controller_command(
             CommandKind::Stop,
             ServoLaw::Cnn,
-            [Pose::default(); NUM_ARMS],
+            [Pose::default(); MAX_ARMS],
         ),
         300,
     )
@@ -366,7 +366,7 @@ pub fn run(
     inference_ns: &mut Vec<u64>,
 ) -> anyhow::Result<(Episode, Perceiver)> {
     let params = config.params();
-    let zero = [Pose::default(); NUM_ARMS];
+    let zero = [Pose::default(); MAX_ARMS];
     let mut draw = 0;
     // Arm, capture the target, perturb; again from the start with the next draw while the move
     // slipped the fabric beyond the tolerance and the policy says so.

@@ -22,7 +22,7 @@
 use hal::cell::ArmId;
 use hal::kinematics::pose_delta;
 use ipc_types::{
-    CommandKind, CommandReply, FrameHeader, NUM_ARMS, OperatorCommand, Pose, PoseCorrection,
+    CommandKind, CommandReply, FrameHeader, MAX_ARMS, OperatorCommand, Pose, PoseCorrection,
 };
 use perception::node::Node;
 use rt_controller::controller::{CycleInputs, CycleOutputs};
@@ -68,10 +68,10 @@ pub struct Perception {
     /// A frame rendered before this cycle's step, to be perceived after it.
     frame_due: bool,
     /// The true flange poses at the frame's capture (base frames).
-    truth_at_frame: [Pose; NUM_ARMS],
+    truth_at_frame: [Pose; MAX_ARMS],
     pub target_frame: Vec<u8>,
     /// The true flange poses at the target's capture.
-    pub target: [Pose; NUM_ARMS],
+    pub target: [Pose; MAX_ARMS],
     pub next_frame_ns: u64,
     frame_seq: u64,
     /// Corrections in flight: (due time, correction); at most a few.
@@ -106,9 +106,9 @@ impl Perception {
             frame: vec![0; pixels],
             header: FrameHeader::default(),
             frame_due: false,
-            truth_at_frame: [Pose::default(); NUM_ARMS],
+            truth_at_frame: [Pose::default(); MAX_ARMS],
             target_frame: vec![0; pixels],
-            target: [Pose::default(); NUM_ARMS],
+            target: [Pose::default(); MAX_ARMS],
             next_frame_ns: 0,
             frame_seq: 0,
             pending: Vec::with_capacity(8),
@@ -183,7 +183,7 @@ impl Perception {
     }
 
     /// The network's error against the truth on this frame, for the report.
-    fn score(&mut self, now_ns: u64, delta: &[[f64; 6]; NUM_ARMS]) {
+    fn score(&mut self, now_ns: u64, delta: &[[f64; 6]; MAX_ARMS]) {
         for ((p, g), d) in self.truth_at_frame.iter().zip(&self.target).zip(delta) {
             let t = pose_delta(p, g);
             self.signed_err
@@ -236,7 +236,7 @@ impl CycleHook<Cell> for Perception {
                 let mut c = PoseCorrection::new(self.oracle_seq);
                 c.image_seq = self.header.seq;
                 c.image_stamp_ns = self.header.stamp_ns;
-                for a in 0..NUM_ARMS {
+                for a in 0..MAX_ARMS {
                     c.delta[a] = pose_delta(&self.truth_at_frame[a], &self.target[a]);
                 }
                 c.valid = 1;

@@ -1,7 +1,7 @@
 //! The seeded perturbations an episode servos from, and what to do with one that slipped.
 
 use hal::cell::ArmId;
-use ipc_types::{NUM_ARMS, Pose};
+use ipc_types::{MAX_ARMS, Pose};
 use serde::Serialize;
 
 /// Longest perturbation move, simulated seconds.
@@ -89,9 +89,9 @@ pub fn perturbation_draw(scenario: Scenario, seed: u64, draw: u32) -> [[f64; 3];
 /// drz deg), taken into each arm's base frame through its mounting (the bases are yawed, their
 /// z stays vertical, so rz carries over).
 pub fn perturbed_goals(
-    target: &[Pose; NUM_ARMS],
-    moves: &[[f64; 3]; NUM_ARMS],
-) -> [Pose; NUM_ARMS] {
+    target: &[Pose; MAX_ARMS],
+    moves: &[[f64; 3]; MAX_ARMS],
+) -> [Pose; MAX_ARMS] {
     let mut goal = *target;
     for arm in ArmId::ALL {
         let [dx, dy, drz] = moves[arm.index()];

@@ -1,7 +1,7 @@
 //! The fabric's slip under the pads: the pad pose that puts the slipped fabric back where the
 //! target image has it, and how far that is from the target pose.
 
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 use sim_hal::world::World;
 
 use crate::criterion::{TOL_DEG, TOL_MM};
@@ -29,7 +29,7 @@ pub fn planar_offset(a: &Planar, b: &Planar) -> [f64; 3] {
 }
 
 /// Each pad's pose on the table and its patch's slip.
-pub fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
+pub fn pads_and_slips(world: &World) -> [(Planar, Planar); MAX_ARMS] {
     core::array::from_fn(|i| {
         let p = &world.pads()[i];
         let s = world.contact().pad_slip(i);
@@ -44,7 +44,7 @@ pub fn pads_and_slips(world: &World) -> [(Planar, Planar); NUM_ARMS] {
 }
 
 /// Per arm, a distance in mm and one in deg.
-pub type PerArmMmDeg = ([f64; NUM_ARMS], [f64; NUM_ARMS]);
+pub type PerArmMmDeg = ([f64; MAX_ARMS], [f64; MAX_ARMS]);
 
 /// Whether some arm's distance is beyond the tolerance ([`TOL_MM`], [`TOL_DEG`]).
 pub fn beyond_tolerance((mm, deg): &PerArmMmDeg) -> bool {
@@ -55,8 +55,8 @@ pub fn beyond_tolerance((mm, deg): &PerArmMmDeg) -> bool {
 /// that puts the fabric back where the target's lay (its distance from the target pose, mm and
 /// deg), and the present pad's distance from that fabric-consistent pose.
 pub fn slip_shift(
-    at_target: &[(Planar, Planar); NUM_ARMS],
-    now: &[(Planar, Planar); NUM_ARMS],
+    at_target: &[(Planar, Planar); MAX_ARMS],
+    now: &[(Planar, Planar); MAX_ARMS],
 ) -> (PerArmMmDeg, PerArmMmDeg) {
     let mut shift = ([0.0; 2], [0.0; 2]);
     let mut fabric_error = ([0.0; 2], [0.0; 2]);
@@ -71,9 +71,9 @@ pub fn slip_shift(
 
 /// Each pad's [`planar_offset`] from its pose at the target.
 pub fn offsets(
-    at_target: &[(Planar, Planar); NUM_ARMS],
-    now: &[(Planar, Planar); NUM_ARMS],
-) -> [[f64; 3]; NUM_ARMS] {
+    at_target: &[(Planar, Planar); MAX_ARMS],
+    now: &[(Planar, Planar); MAX_ARMS],
+) -> [[f64; 3]; MAX_ARMS] {
     core::array::from_fn(|i| planar_offset(&at_target[i].0, &now[i].0))
 }
 

@@ -55,7 +55,7 @@ use crate::{
     PowerRequest,
 };
 use ipc_types::bus::{BusInputs, BusOutputs, DriveOutput, MODE_CSV};
-use ipc_types::{DriveState, NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION, Wrench};
+use ipc_types::{DriveState, MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION, Wrench};
 
 /// One of the two arms of the cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,7 +66,7 @@ pub enum ArmId {
 
 impl ArmId {
     /// Both arms, in index order.
-    pub const ALL: [ArmId; NUM_ARMS] = [ArmId::A, ArmId::B];
+    pub const ALL: [ArmId; MAX_ARMS] = [ArmId::A, ArmId::B];
 
     /// Index into per-arm arrays of the process image.
     pub const fn index(self) -> usize {
@@ -84,13 +84,17 @@ pub enum CellError<E: core::fmt::Debug> {
     /// the peer (world process, backend) from the same `ipc-types` version.
     #[error("peer schema version {received}, this build has {expected}")]
     Schema { expected: u32, received: u32 },
+    /// The peer has another number of arms than the controller drives; the inputs are
+    /// discarded. Configure both for the same cell (`sim-world --arms`, the line's layout).
+    #[error("the cell reports {received} arms, the controller drives {expected}")]
+    ArmCount { expected: u8, received: u8 },
 }
 
 impl<E: Error> Error for CellError<E> {
     fn kind(&self) -> ErrorKind {
         match self {
             Self::Bus(e) => e.kind(),
-            Self::Schema { .. } => ErrorKind::Protocol,
+            Self::Schema { .. } | Self::ArmCount { .. } => ErrorKind::Protocol,
         }
     }
 }
@@ -144,22 +148,41 @@ pub struct Cell<B: CellBus> {
     bus: B,
     outputs: BusOutputs,
     inputs: BusInputs,
-    arms: [ArmSlot; NUM_ARMS],
+    arms: [ArmSlot; MAX_ARMS],
+    arm_count: usize,
     seq: u64,
     have_inputs: bool,
 }
 
 impl<B: CellBus> Cell<B> {
-    /// A cell over `bus` with every arm requested disabled and zero bias.
+    /// A cell of [`MAX_ARMS`] arms over `bus` with every arm requested disabled and zero bias.
     pub fn new(bus: B) -> Self {
+        Self::with_arms(bus, MAX_ARMS)
+    }
+
+    /// A cell of `arms` arms (clamped to 1..=[`MAX_ARMS`]) over `bus`: the outputs carry that
+    /// count and only those arms' drives are commanded; inputs that report another count are
+    /// refused ([`CellError::ArmCount`]).
+    pub fn with_arms(bus: B, arms: usize) -> Self {
+        let arm_count = arms.clamp(1, MAX_ARMS);
+        let mut outputs = BusOutputs::new(0, 0);
+        outputs.arm_count = arm_count as u8;
+        let mut inputs = BusInputs::new(0, 0);
+        inputs.arm_count = arm_count as u8;
         Self {
             bus,
-            outputs: BusOutputs::new(0, 0),
-            inputs: BusInputs::new(0, 0),
-            arms: [ArmSlot::new(); NUM_ARMS],
+            outputs,
+            inputs,
+            arms: [ArmSlot::new(); MAX_ARMS],
+            arm_count,
             seq: 0,
             have_inputs: false,
         }
+    }
+
+    /// The arms of this cell.
+    pub fn arm_count(&self) -> usize {
+        self.arm_count
     }
 
     /// Runs the CiA 402 masters, writes the outputs stamped `stamp_ns` (controller clock)
@@ -168,12 +191,13 @@ impl<B: CellBus> Cell<B> {
     /// # Errors
     /// [`CellError::Bus`] when the backend fails (the previous inputs stay current, so the
     /// views go on reporting them with their old stamp); [`CellError::Schema`] when the
-    /// peer's inputs carry another schema version.
+    /// peer's inputs carry another schema version; [`CellError::ArmCount`] when they report
+    /// another number of arms.
     pub fn exchange(&mut self, stamp_ns: u64) -> Result<(), CellError<B::Error>> {
         self.seq = self.seq.wrapping_add(1);
         self.outputs.seq = self.seq;
         self.outputs.stamp_ns = stamp_ns;
-        for (a, slot) in self.arms.iter_mut().enumerate() {
+        for (a, slot) in self.arms.iter_mut().enumerate().take(self.arm_count) {
             let enable = slot.request == PowerRequest::Enable;
             for j in 0..NUM_JOINTS {
                 let statusword = self.inputs.drives[a][j].statusword;
@@ -198,6 +222,12 @@ impl<B: CellBus> Cell<B> {
                 received: fresh.schema_version,
             });
         }
+        if usize::from(fresh.arm_count) != self.arm_count {
+            return Err(CellError::ArmCount {
+                expected: self.arm_count as u8,
+                received: fresh.arm_count,
+            });
+        }
         self.inputs = fresh;
         self.have_inputs = true;
         Ok(())
@@ -214,23 +244,20 @@ impl<B: CellBus> Cell<B> {
         }
     }
 
-    /// Views of both arms at once, A then B.
-    pub fn arms(&mut self) -> [ArmView<'_>; NUM_ARMS] {
-        let [a, b] = &mut self.arms;
-        [
+    /// Views of every slot at once, A then B (the slots beyond [`Cell::arm_count`] report
+    /// zeros and their commands go nowhere).
+    pub fn arms(&mut self) -> [ArmView<'_>; MAX_ARMS] {
+        let (inputs, have_inputs) = (&self.inputs, self.have_inputs);
+        let mut arm = 0;
+        self.arms.each_mut().map(|slot| {
+            arm += 1;
             ArmView {
-                slot: a,
-                inputs: &self.inputs,
-                arm: 0,
-                have_inputs: self.have_inputs,
-            },
-            ArmView {
-                slot: b,
-                inputs: &self.inputs,
-                arm: 1,
-                have_inputs: self.have_inputs,
-            },
-        ]
+                slot,
+                inputs,
+                arm: arm - 1,
+                have_inputs,
+            }
+        })
     }
 
     /// The inputs of the last successful exchange.
@@ -391,8 +418,8 @@ mod tests {
     /// and a constant F/T reading. Enough to test the views without the simulator.
     #[derive(Debug)]
     struct EchoBus {
-        devices: [[Device; NUM_JOINTS]; NUM_ARMS],
-        q: [[f64; NUM_JOINTS]; NUM_ARMS],
+        devices: [[Device; NUM_JOINTS]; MAX_ARMS],
+        q: [[f64; NUM_JOINTS]; MAX_ARMS],
         t_ns: u64,
         fail_next: bool,
         wrong_schema: bool,
@@ -403,8 +430,8 @@ mod tests {
             let mut d = Device::new();
             d.boot();
             Self {
-                devices: [[d; NUM_JOINTS]; NUM_ARMS],
-                q: [[0.0; NUM_JOINTS]; NUM_ARMS],
+                devices: [[d; NUM_JOINTS]; MAX_ARMS],
+                q: [[0.0; NUM_JOINTS]; MAX_ARMS],
                 t_ns: 0,
                 fail_next: false,
                 wrong_schema: false,
@@ -420,7 +447,7 @@ mod tests {
                 return Err(ErrorKind::Timeout);
             }
             self.t_ns += 1_000_000;
-            for a in 0..NUM_ARMS {
+            for a in 0..MAX_ARMS {
                 for j in 0..NUM_JOINTS {
                     let dev = &mut self.devices[a][j];
                     dev.apply(o.drives[a][j].controlword);
@@ -454,6 +481,34 @@ mod tests {
         assert_eq!(cell.arm(ArmId::B).tare(), Err(ViewError::NoInputs));
         cell.exchange(0).expect("exchange");
         assert!(cell.arm(ArmId::A).feedback().is_ok());
+    }
+
+    #[test]
+    fn a_one_arm_cell_refuses_a_peer_of_two_and_commands_only_its_arm() {
+        let mut cell = Cell::with_arms(EchoBus::new(), 1);
+        assert_eq!(cell.outputs().arm_count, 1);
+        // The echo bus leaves the count its inputs had: here a two-arm peer's.
+        let mut wrong = Cell::with_arms(EchoBus::new(), 1);
+        wrong.inputs.arm_count = 2;
+        assert_eq!(
+            wrong.exchange(0),
+            Err(CellError::ArmCount {
+                expected: 1,
+                received: 2
+            })
+        );
+        assert!(!wrong.has_inputs());
+        cell.exchange(0).expect("a one-arm peer");
+        for mut v in cell.arms() {
+            v.request_power(PowerRequest::Enable).expect("request");
+        }
+        for _ in 0..4 {
+            cell.exchange(0).expect("exchange");
+        }
+        assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+        // Arm B's slot is never commanded: controlword 0, its drives stay disabled.
+        assert!(cell.outputs().drives[1].iter().all(|d| d.controlword == 0));
+        assert_eq!(cell.arm(ArmId::B).group_state(), DriveState::Disabled);
     }
 
     #[test]

@@ -12,9 +12,9 @@ use hal::CellBus;
 use hal::can::socket::SocketCan;
 use hal::can::{CanFt, CanFtConfig, CanTransport, ati};
 use ipc_types::bus::{BusInputs, BusOutputs};
-use ipc_types::{NUM_ARMS, Wrench};
+use ipc_types::{MAX_ARMS, Wrench};
 
-const BASE: [u16; NUM_ARMS] = [0x100, 0x110];
+const BASE: [u16; MAX_ARMS] = [0x100, 0x110];
 
 /// The drive side of this test: nothing on it.
 struct NoDrives;
@@ -40,8 +40,9 @@ fn wrench(a: usize) -> Wrench {
 fn the_sensors_answer_over_a_real_can_socket() {
     let iface = std::env::var("VSERVO_CAN_IFACE").unwrap_or_else(|_| "vcan0".to_owned());
     let cfg = CanFtConfig {
+        arms: 2,
         base_ids: BASE,
-        scaling: [ati::Scaling::SIM; NUM_ARMS],
+        scaling: [ati::Scaling::SIM; MAX_ARMS],
         // A thread on a shared machine answers: generous, this is no timing test.
         receive_timeout: Duration::from_millis(200),
     };
@@ -62,7 +63,7 @@ fn the_sensors_answer_over_a_real_can_socket() {
     let stop = Arc::new(AtomicBool::new(false));
     let stop2 = stop.clone();
     let sensors = std::thread::spawn(move || {
-        let mut counter = [0u16; NUM_ARMS];
+        let mut counter = [0u16; MAX_ARMS];
         while !stop2.load(Ordering::Relaxed) {
             let Some(f) = sensor.recv(Duration::from_millis(50)).expect("recv") else {
                 continue;
@@ -89,7 +90,7 @@ fn the_sensors_answer_over_a_real_can_socket() {
     stop.store(true, Ordering::Relaxed);
     sensors.join().expect("sensor thread");
     assert_eq!(bus.stats().failed, 0, "{:?}", bus.last_error());
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         assert_eq!(inputs.ft[a].sample_counter, 100);
         let (got, want) = (inputs.ft[a].wrench, wrench(a));
         for k in 0..3 {

@@ -6,7 +6,7 @@
 //! rt-controller and the simulated world process over iceoryx2; the EtherCAT and CANopen
 //! backends of `hal` fill the same shapes from their own frames.
 
-use super::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION, Wrench};
+use super::{MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION, Wrench};
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
@@ -65,12 +65,14 @@ pub struct FtInput {
 #[type_name("vservo::bus::BusOutputs")]
 pub struct BusOutputs {
     pub schema_version: u32,
-    pub _reserved: u32,
+    /// Arms the controller drives (`drives[..arm_count]`); the cell refuses another count.
+    pub arm_count: u8,
+    pub _reserved: [u8; 3],
     /// Cycle counter of the controller.
     pub seq: u64,
     /// Controller time of the write.
     pub stamp_ns: u64,
-    pub drives: [[DriveOutput; NUM_JOINTS]; NUM_ARMS],
+    pub drives: [[DriveOutput; NUM_JOINTS]; MAX_ARMS],
     pub _reserved2: [u8; 8],
 }
 
@@ -79,10 +81,11 @@ impl BusOutputs {
     pub fn new(seq: u64, stamp_ns: u64) -> Self {
         Self {
             schema_version: SCHEMA_VERSION,
-            _reserved: 0,
+            arm_count: MAX_ARMS as u8,
+            _reserved: [0; 3],
             seq,
             stamp_ns,
-            drives: [[DriveOutput::default(); NUM_JOINTS]; NUM_ARMS],
+            drives: [[DriveOutput::default(); NUM_JOINTS]; MAX_ARMS],
             _reserved2: [0; 8],
         }
     }
@@ -94,13 +97,16 @@ impl BusOutputs {
 #[type_name("vservo::bus::BusInputs")]
 pub struct BusInputs {
     pub schema_version: u32,
-    pub _reserved: u32,
+    /// Arms the cell has (`drives[..arm_count]`, `ft[..arm_count]`); the controller refuses
+    /// another count.
+    pub arm_count: u8,
+    pub _reserved: [u8; 3],
     /// `seq` of the last [`BusOutputs`] the cell applied.
     pub applied_seq: u64,
     /// Cell time at which these inputs were sampled.
     pub stamp_ns: u64,
-    pub drives: [[DriveInput; NUM_JOINTS]; NUM_ARMS],
-    pub ft: [FtInput; NUM_ARMS],
+    pub drives: [[DriveInput; NUM_JOINTS]; MAX_ARMS],
+    pub ft: [FtInput; MAX_ARMS],
 }
 
 impl BusInputs {
@@ -108,11 +114,12 @@ impl BusInputs {
     pub fn new(applied_seq: u64, stamp_ns: u64) -> Self {
         Self {
             schema_version: SCHEMA_VERSION,
-            _reserved: 0,
+            arm_count: MAX_ARMS as u8,
+            _reserved: [0; 3],
             applied_seq,
             stamp_ns,
-            drives: [[DriveInput::default(); NUM_JOINTS]; NUM_ARMS],
-            ft: [FtInput::default(); NUM_ARMS],
+            drives: [[DriveInput::default(); NUM_JOINTS]; MAX_ARMS],
+            ft: [FtInput::default(); MAX_ARMS],
         }
     }
 }

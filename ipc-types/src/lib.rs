@@ -30,6 +30,7 @@
 extern crate std;
 
 pub mod bus;
+pub mod histogram;
 pub mod image;
 pub mod services;
 
@@ -40,13 +41,19 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 /// Version of this message contract. Bump it with every change of any type's layout or meaning
-/// (2: [`ImageFeatures`] added).
+/// (2: [`ImageFeatures`] added; 3: the arm count in [`RobotState`] and in the sim bus's
+/// [`bus::BusOutputs`] / [`bus::BusInputs`], [`RejectReason::Unsupported`]).
 /// Each service carries it as the attribute [`services::SCHEMA_ATTRIBUTE`]; a peer with another
 /// version is refused at service open.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
-/// Arms in the cell.
-pub const NUM_ARMS: usize = 2;
+/// Most arms a cell may have: every per-arm array of the contract has this many slots, of which
+/// the first `arm_count` (the controller's configuration, 1..=`MAX_ARMS`) are in use; the others
+/// stay zero.
+pub const MAX_ARMS: usize = 2;
+/// Arms the CNN law's model estimates from one image (the DEFINET cell's two): a
+/// [`PoseCorrection`] is meaningful only for a cell of this many arms.
+pub const CNN_ARMS: usize = 2;
 /// Joints per arm.
 pub const NUM_JOINTS: usize = 6;
 /// Components of a pose or twist: x, y, z, rx, ry, rz.
@@ -165,12 +172,14 @@ pub struct RobotState {
     pub schema_version: u32,
     /// [`ControllerMode`] code.
     pub mode: u8,
-    pub _reserved: [u8; 3],
+    /// Arms the controller drives: `arms[..arm_count]` are meaningful.
+    pub arm_count: u8,
+    pub _reserved: [u8; 2],
     /// Cycle counter, +1 every cycle (gaps mean skipped cycles).
     pub seq: u64,
     /// Time of the HAL read this state comes from.
     pub stamp_ns: u64,
-    pub arms: [ArmState; NUM_ARMS],
+    pub arms: [ArmState; MAX_ARMS],
 }
 
 impl RobotState {
@@ -179,10 +188,11 @@ impl RobotState {
         Self {
             schema_version: SCHEMA_VERSION,
             mode: ControllerMode::Idle as u8,
-            _reserved: [0; 3],
+            arm_count: MAX_ARMS as u8,
+            _reserved: [0; 2],
             seq,
             stamp_ns,
-            arms: [ArmState::default(); NUM_ARMS],
+            arms: [ArmState::default(); MAX_ARMS],
         }
     }
 }
@@ -224,7 +234,7 @@ pub struct PoseCorrection {
     /// Identifies the model that produced this (FNV-1a of the model files).
     pub model_id: u64,
     /// Per arm r* - r, in the arm's base frame: `[dx_m, dy_m, dz_m, drx_rad, dry_rad, drz_rad]`.
-    pub delta: [[f64; POSE_DIM]; NUM_ARMS],
+    pub delta: [[f64; POSE_DIM]; MAX_ARMS],
 }
 
 impl PoseCorrection {
@@ -241,7 +251,7 @@ impl PoseCorrection {
             publish_stamp_ns: 0,
             inference_ns: 0,
             model_id: 0,
-            delta: [[0.0; POSE_DIM]; NUM_ARMS],
+            delta: [[0.0; POSE_DIM]; MAX_ARMS],
         }
     }
 }
@@ -256,7 +266,7 @@ pub struct ImageFeatures {
     pub schema_version: u32,
     /// Per arm non-zero when its feature was found in this frame; a feature not found must
     /// never be servoed on.
-    pub found: [u8; NUM_ARMS],
+    pub found: [u8; MAX_ARMS],
     pub _reserved: [u8; 2],
     /// Feature counter.
     pub seq: u64,
@@ -264,9 +274,9 @@ pub struct ImageFeatures {
     pub image_seq: u64,
     pub image_stamp_ns: u64,
     /// Per arm `[u, v]`, px.
-    pub points_px: [[f64; 2]; NUM_ARMS],
+    pub points_px: [[f64; 2]; MAX_ARMS],
     /// Per arm the pixels the feature's blob covers (how much of the disc was seen).
-    pub area_px: [u32; NUM_ARMS],
+    pub area_px: [u32; MAX_ARMS],
 }
 
 impl ImageFeatures {
@@ -274,20 +284,22 @@ impl ImageFeatures {
     pub fn new(seq: u64) -> Self {
         Self {
             schema_version: SCHEMA_VERSION,
-            found: [0; NUM_ARMS],
+            found: [0; MAX_ARMS],
             _reserved: [0; 2],
             seq,
             image_seq: 0,
             image_stamp_ns: 0,
-            points_px: [[0.0; 2]; NUM_ARMS],
-            area_px: [0; NUM_ARMS],
+            points_px: [[0.0; 2]; MAX_ARMS],
+            area_px: [0; MAX_ARMS],
         }
     }
 
-    /// Both arms' points when both were found and are finite.
-    pub fn both(&self) -> Option<[[f64; 2]; NUM_ARMS]> {
-        let ok = self.found.iter().all(|f| *f != 0)
-            && self.points_px.iter().flatten().all(|v| v.is_finite());
+    /// The points of the first `arms` arms when each of them was found and is finite (the
+    /// slots beyond them are left as they are).
+    pub fn of_arms(&self, arms: usize) -> Option<[[f64; 2]; MAX_ARMS]> {
+        let n = arms.min(MAX_ARMS);
+        let ok = self.found[..n].iter().all(|f| *f != 0)
+            && self.points_px[..n].iter().flatten().all(|v| v.is_finite());
         ok.then_some(self.points_px)
     }
 }
@@ -564,7 +576,7 @@ pub struct OperatorCommand {
     pub _reserved: [u8; 7],
     pub seq: u64,
     /// PBVS goal pose per arm, in the arm's base frame (used by `Servo` with `Pbvs`).
-    pub goal: [Pose; NUM_ARMS],
+    pub goal: [Pose; MAX_ARMS],
 }
 
 impl OperatorCommand {
@@ -576,7 +588,7 @@ impl OperatorCommand {
             law: ServoLaw::Cnn as u8,
             _reserved: [0; 7],
             seq,
-            goal: [Pose::default(); NUM_ARMS],
+            goal: [Pose::default(); MAX_ARMS],
         }
     }
 }
@@ -597,6 +609,9 @@ pub enum RejectReason {
     /// The process cannot do this now (no target captured, no frames yet, a drive reports
     /// Fault: reset it first).
     NotReady = 5,
+    /// The command cannot run on this cell at all (the CNN law on a cell whose arm count is
+    /// not its model's).
+    Unsupported = 6,
 }
 
 /// Response of the operator command service.
@@ -648,11 +663,11 @@ pub struct SimTruth {
     /// Simulated time of this truth (the bus clock).
     pub stamp_ns: u64,
     /// True flange pose of each arm in its base frame (from the true, unquantised joints).
-    pub flange_pose_base: [Pose; NUM_ARMS],
+    pub flange_pose_base: [Pose; MAX_ARMS],
     /// Highest point of the fabric above the table.
     pub max_height_m: f64,
     /// Force of the fabric on each pad, cell frame.
-    pub pad_force_cell_n: [[f64; 3]; NUM_ARMS],
+    pub pad_force_cell_n: [[f64; 3]; MAX_ARMS],
 }
 
 impl SimTruth {
@@ -663,9 +678,9 @@ impl SimTruth {
             _reserved: 0,
             seq,
             stamp_ns,
-            flange_pose_base: [Pose::default(); NUM_ARMS],
+            flange_pose_base: [Pose::default(); MAX_ARMS],
             max_height_m: 0.0,
-            pad_force_cell_n: [[0.0; 3]; NUM_ARMS],
+            pad_force_cell_n: [[0.0; 3]; MAX_ARMS],
         }
     }
 }
@@ -703,17 +718,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn image_features_give_points_only_when_both_arms_were_found_and_finite() {
+    fn image_features_give_points_only_when_each_arm_in_use_was_found_and_finite() {
         let mut f = ImageFeatures::new(1);
-        assert_eq!(f.both(), None);
+        assert_eq!(f.of_arms(2), None);
         f.found = [1, 1];
         f.points_px = [[171.75, 240.0], [468.2, 240.0]];
-        assert_eq!(f.both(), Some(f.points_px));
+        assert_eq!(f.of_arms(2), Some(f.points_px));
         f.found[1] = 0;
-        assert_eq!(f.both(), None, "arm B not found");
+        assert_eq!(f.of_arms(2), None, "arm B not found");
+        assert_eq!(
+            f.of_arms(1),
+            Some(f.points_px),
+            "a one-arm cell has no arm B"
+        );
         f.found[1] = 1;
+        f.points_px[1][1] = f64::NAN;
+        assert!(f.of_arms(1).is_some(), "arm B's slot is not read");
         f.points_px[0][1] = f64::NAN;
-        assert_eq!(f.both(), None, "a NaN point");
+        assert_eq!(f.of_arms(1), None, "a NaN point");
     }
 
     #[test]

@@ -14,7 +14,7 @@
 //! than a disc, so the area bound rejects them.
 
 use crate::preprocess::Frame;
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 
 /// What counts as an end effector's disc.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,12 +72,12 @@ impl PadDetector {
     }
 
     /// Each arm's feature in `frame`, `None` where no blob of a disc's area is in its half.
-    pub fn detect(&mut self, frame: &Frame<'_>) -> [Option<Feature>; NUM_ARMS] {
+    pub fn detect(&mut self, frame: &Frame<'_>) -> [Option<Feature>; MAX_ARMS] {
         let (w, h) = (frame.width, frame.height);
         self.visited.clear();
         self.visited.resize(w * h, false);
         let dark = |u: usize, v: usize| frame.pixels[v * frame.stride + u] <= self.params.dark_max;
-        let mut best = [Blob::default(); NUM_ARMS];
+        let mut best = [Blob::default(); MAX_ARMS];
         for v0 in 0..h {
             for u0 in 0..w {
                 if self.visited[v0 * w + u0] || !dark(u0, v0) {

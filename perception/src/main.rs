@@ -11,6 +11,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use ipc_types::histogram::Histogram;
 use ipc_types::{CommandKind, CommandReply, RejectReason};
 use perception::ipc::PerceptionIpc;
 use perception::model::{Definet, LoadOptions};
@@ -57,6 +58,80 @@ struct RunArgs {
     /// restarted perception goes on servoing to the same target.
     #[arg(long)]
     target_cache: Option<PathBuf>,
+    /// Write the exit summary as JSON: counts, and per valid correction the time of each stage
+    /// from the frame's capture to the correction's publication.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// `CLOCK_MONOTONIC`, ns: the clock of every stamp (the camera's capture, the controller's
+/// cycles).
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Per valid correction, where its time went on the way from the camera to the controller.
+#[derive(Debug, Default)]
+struct Stages {
+    /// The frame's capture stamp to perception taking it.
+    camera_to_perception: Histogram,
+    /// The image reduced to the network's input (and the state loaded).
+    preprocess: Histogram,
+    /// The encoder and the head.
+    inference: Histogram,
+    /// The inference's end to the correction published.
+    publish: Histogram,
+    /// The frame's capture to the correction published.
+    capture_to_publish: Histogram,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct StagesUs {
+    camera_to_perception: LatencyUs,
+    preprocess: LatencyUs,
+    inference: LatencyUs,
+    publish: LatencyUs,
+    capture_to_publish: LatencyUs,
+}
+
+/// Quantiles in microseconds.
+#[derive(Debug, serde::Serialize)]
+struct LatencyUs {
+    p50: f64,
+    p99: f64,
+    p999: f64,
+    max: f64,
+}
+
+impl From<&Histogram> for LatencyUs {
+    fn from(h: &Histogram) -> Self {
+        let s = h.summary();
+        Self {
+            p50: s.p50_ns as f64 / 1e3,
+            p99: s.p99_ns as f64 / 1e3,
+            p999: s.p999_ns as f64 / 1e3,
+            max: s.max_ns as f64 / 1e3,
+        }
+    }
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Summary {
+    corrections: u64,
+    invalid: u64,
+    rejected_frames: u64,
+    unused_frames: u64,
+    /// Valid corrections the stages were measured on.
+    timed: u64,
+    stages_us: StagesUs,
 }
 
 /// The process's idle wait when no frame is pending.
@@ -120,6 +195,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     let start = Instant::now();
     let now_ns = || start.elapsed().as_nanos() as u64;
+    let mut stages = Stages::default();
     let end = args.duration.map(|d| start + Duration::from_secs_f64(d));
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
         let t = now_ns();
@@ -153,9 +229,33 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 CommandReply::new(cmd.seq, false, 0, RejectReason::BadArgument)
             }
         })?;
-        let processed = ipc.with_newest_frame(|header, pixels| node.on_frame(header, pixels))?;
+        let mut taken = (0u64, 0u64);
+        let processed = ipc.with_newest_frame(|header, pixels| {
+            taken = (header.stamp_ns, monotonic_ns());
+            node.on_frame(header, pixels)
+        })?;
         match processed {
-            Some(Ok(Some(c))) => ipc.publish_correction(&c)?,
+            Some(Ok(Some(mut c))) => {
+                let inferred = monotonic_ns();
+                c.publish_stamp_ns = inferred;
+                ipc.publish_correction(&c)?;
+                if c.valid != 0
+                    && let Some(m) = node.model()
+                {
+                    let published = monotonic_ns();
+                    let t = m.last_timing();
+                    let (capture, took) = taken;
+                    stages
+                        .camera_to_perception
+                        .record(took.saturating_sub(capture));
+                    stages.preprocess.record(t.preprocess_ns);
+                    stages.inference.record(t.network_ns);
+                    stages.publish.record(published.saturating_sub(inferred));
+                    stages
+                        .capture_to_publish
+                        .record(published.saturating_sub(capture));
+                }
+            }
             Some(Ok(None)) => {}
             Some(Err(e)) => {
                 let n = node.stats().rejected_frames;
@@ -182,5 +282,23 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         s.features_found[0],
         s.features_found[1]
     );
+    if let Some(path) = &args.json {
+        let summary = Summary {
+            corrections: s.corrections,
+            invalid: s.invalid,
+            rejected_frames: s.rejected_frames,
+            unused_frames: s.unused_frames,
+            timed: stages.capture_to_publish.count(),
+            stages_us: StagesUs {
+                camera_to_perception: (&stages.camera_to_perception).into(),
+                preprocess: (&stages.preprocess).into(),
+                inference: (&stages.inference).into(),
+                publish: (&stages.publish).into(),
+                capture_to_publish: (&stages.capture_to_publish).into(),
+            },
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

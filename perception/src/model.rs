@@ -393,6 +393,16 @@ pub struct Definet {
     /// The wrench at the target's capture (N, N m), for a `target_ft` model.
     target_forces: [[f64; 6]; 2],
     has_target: bool,
+    timing: InferTiming,
+}
+
+/// Where the last [`Definet::infer`] spent its time (wall clock).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InferTiming {
+    /// The image reduced to the network's input and the state loaded, ns.
+    pub preprocess_ns: u64,
+    /// The encoder on the current image, the head and the output's checks, ns.
+    pub network_ns: u64,
 }
 
 fn executor_options(threads: usize) -> RunOptions {
@@ -501,6 +511,7 @@ impl Definet {
             ),
             target_forces: [[0.0; 6]; 2],
             has_target: false,
+            timing: InferTiming::default(),
             pre,
             spec,
             dir,
@@ -715,14 +726,26 @@ impl Definet {
         if !self.has_target {
             return Err(ModelError::NoTarget);
         }
+        let t0 = std::time::Instant::now();
         Self::load_image(&mut self.pre, &mut self.image, current)?;
         if !self.load_state(poses, forces) {
             return Ok(Correction::invalid(Invalid::NonFiniteInput, [[0.0; 6]; 2]));
         }
+        let t1 = std::time::Instant::now();
         self.encode(false)?;
         let inputs = self.head_inputs(&self.feat_current, &self.feat_target);
         let out = self.head.run(inputs)?;
-        self.finish(&out[0], "head")
+        let result = self.finish(&out[0], "head");
+        self.timing = InferTiming {
+            preprocess_ns: (t1 - t0).as_nanos() as u64,
+            network_ns: t1.elapsed().as_nanos() as u64,
+        };
+        result
+    }
+
+    /// Where the last [`Self::infer`] spent its time.
+    pub fn last_timing(&self) -> InferTiming {
+        self.timing
     }
 
     /// Like [`Self::infer`] but through `full.onnx`: both branches run on every call (for comparison

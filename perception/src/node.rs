@@ -30,8 +30,8 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use ipc_types::{
-    CommandKind, CommandReply, Encoding, FrameHeader, ImageFeatures, NUM_ARMS, OperatorCommand,
-    PoseCorrection, RejectReason, RobotState,
+    CNN_ARMS, CommandKind, CommandReply, Encoding, FrameHeader, ImageFeatures, MAX_ARMS,
+    OperatorCommand, PoseCorrection, RejectReason, RobotState,
 };
 
 use crate::features::{FeatureParams, PadDetector};
@@ -104,7 +104,7 @@ pub struct NodeStats {
     /// Frames whose IBVS features were asked for.
     pub feature_frames: u64,
     /// Per arm, frames in which its feature was found.
-    pub features_found: [u64; NUM_ARMS],
+    pub features_found: [u64; MAX_ARMS],
 }
 
 /// The captured target as the core holds it (for a driver that keeps it across restarts).
@@ -114,7 +114,7 @@ pub struct TargetView<'a> {
     pub height: usize,
     pub pixels: &'a [u8],
     /// The wrench at the capture, arm A then B, `[fx, fy, fz, tx, ty, tz]`.
-    pub forces: &'a [[f64; 6]; NUM_ARMS],
+    pub forces: &'a [[f64; 6]; MAX_ARMS],
 }
 
 /// The perception core (see the module docs).
@@ -135,7 +135,7 @@ pub struct Node {
     features_due: bool,
     target: Vec<u8>,
     target_size: (usize, usize),
-    target_forces: [[f64; 6]; NUM_ARMS],
+    target_forces: [[f64; 6]; MAX_ARMS],
     seq: u64,
     feature_seq: u64,
     stats: NodeStats,
@@ -159,7 +159,7 @@ impl Node {
             features_due: false,
             target: Vec::new(),
             target_size: (0, 0),
-            target_forces: [[0.0; 6]; NUM_ARMS],
+            target_forces: [[0.0; 6]; MAX_ARMS],
             seq: 0,
             feature_seq: 0,
             stats: NodeStats::default(),
@@ -305,7 +305,14 @@ impl Node {
         c.image_seq = header.seq;
         c.image_stamp_ns = header.stamp_ns;
         c.publish_stamp_ns = self.history.back().map_or(state.stamp_ns, |s| s.stamp_ns);
-        if let Some(m) = self.model.as_deref_mut().filter(|m| m.has_target()) {
+        // The network estimates the DEFINET cell's two arms: on a cell of another arm count
+        // (the controller's state says) its corrections stay invalid.
+        let cell_fits = usize::from(state.arm_count) == CNN_ARMS;
+        if let Some(m) = self
+            .model
+            .as_deref_mut()
+            .filter(|m| m.has_target() && cell_fits)
+        {
             let t0 = Instant::now();
             // The model was trained on what the controller publishes: each flange pose in its
             // arm's base frame and each F/T reading in its sensor frame.
@@ -339,7 +346,12 @@ impl Node {
         f.image_seq = self.frame_seq;
         f.image_stamp_ns = self.frame_stamp_ns.unwrap_or(0);
         let frame = Frame::new(self.frame_size.0, self.frame_size.1, &self.frame);
-        for (a, x) in self.detector.detect(&frame).iter().enumerate() {
+        // Only the arms the cell has (the newest state's count; all before the first state).
+        let arms = self
+            .history
+            .back()
+            .map_or(MAX_ARMS, |s| usize::from(s.arm_count).min(MAX_ARMS));
+        for (a, x) in self.detector.detect(&frame).iter().enumerate().take(arms) {
             if let Some(x) = x {
                 f.found[a] = 1;
                 f.points_px[a] = x.point_px;
@@ -364,6 +376,13 @@ impl Node {
                 let Some(m) = self.model.as_deref() else {
                     return Ok(reply(false, RejectReason::NotReady));
                 };
+                if self
+                    .history
+                    .back()
+                    .is_some_and(|s| usize::from(s.arm_count) != CNN_ARMS)
+                {
+                    return Ok(reply(false, RejectReason::Unsupported));
+                }
                 if self.frame.is_empty() {
                     return Ok(reply(false, RejectReason::NotReady));
                 }
@@ -375,7 +394,7 @@ impl Node {
                 let forces = match forces {
                     Some(f) => f,
                     // Only a model that takes it needs a robot state to capture a target.
-                    None if !m.needs_target_forces() => [[0.0; 6]; NUM_ARMS],
+                    None if !m.needs_target_forces() => [[0.0; 6]; MAX_ARMS],
                     None => return Ok(reply(false, RejectReason::NotReady)),
                 };
                 let (w, h) = self.frame_size;
@@ -400,7 +419,7 @@ impl Node {
         width: usize,
         height: usize,
         pixels: &[u8],
-        forces: &[[f64; 6]; NUM_ARMS],
+        forces: &[[f64; 6]; MAX_ARMS],
     ) -> Result<(), ModelError> {
         let m = self.model.as_deref_mut().ok_or(ModelError::NoTarget)?;
         m.set_target_with_forces(&Frame::new(width, height, pixels), forces)?;

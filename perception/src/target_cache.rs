@@ -7,10 +7,10 @@
 
 use std::path::Path;
 
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 
 /// The wrench after the pixels.
-const FORCES_BYTES: usize = NUM_ARMS * 6 * 8;
+const FORCES_BYTES: usize = MAX_ARMS * 6 * 8;
 
 /// A target read back by [`decode`].
 #[derive(Debug, Clone, PartialEq)]
@@ -19,7 +19,7 @@ pub struct CachedTarget {
     pub height: usize,
     pub pixels: Vec<u8>,
     /// Absent in a file written before the wrench was kept.
-    pub forces: Option<[[f64; 6]; NUM_ARMS]>,
+    pub forces: Option<[[f64; 6]; MAX_ARMS]>,
 }
 
 /// Why a target file was refused.
@@ -51,7 +51,7 @@ pub fn encode(
     width: usize,
     height: usize,
     pixels: &[u8],
-    forces: &[[f64; 6]; NUM_ARMS],
+    forces: &[[f64; 6]; MAX_ARMS],
 ) -> Vec<u8> {
     let mut bytes = Vec::with_capacity(8 + pixels.len() + FORCES_BYTES);
     bytes.extend_from_slice(&(width as u32).to_le_bytes());
@@ -89,7 +89,7 @@ pub fn decode(path: &str, bytes: &[u8]) -> Result<CachedTarget, CacheError> {
     let forces = if rest.len() == n {
         None
     } else if rest.len() == n.saturating_add(FORCES_BYTES) {
-        let mut f = [[0.0; 6]; NUM_ARMS];
+        let mut f = [[0.0; 6]; MAX_ARMS];
         for (i, c) in rest[n..].chunks_exact(8).enumerate() {
             let mut b = [0u8; 8];
             b.copy_from_slice(c);
@@ -116,7 +116,7 @@ pub fn save(
     width: usize,
     height: usize,
     pixels: &[u8],
-    forces: &[[f64; 6]; NUM_ARMS],
+    forces: &[[f64; 6]; MAX_ARMS],
 ) -> Result<(), CacheError> {
     let io = |source| CacheError::Io {
         path: path.display().to_string(),

@@ -5,7 +5,8 @@
 //! Jacobian and DLS three ways: warm-started Jacobi SVD (as in the loop), Jacobi from a cold
 //! start (the bound when the last cycle says nothing), and the nalgebra SVD with a Cholesky
 //! solve (the fallback and the reference). Last, FK and Jacobian alone from the URDF chain and
-//! from the hand-coded constants it replaced (`hal::kinematics::handcoded`).
+//! from the hand-coded constants it replaced (`hal::kinematics::handcoded`). And the step of a
+//! one-arm cell (`config/sim-one-arm.toml`) servoing with PBVS, beside the two-arm PBVS step.
 //!
 //! `cargo bench -p rt-controller --bench step`. The goal is under 5 us here.
 
@@ -13,25 +14,30 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use hal::kinematics::{ArmModel, IkOptions, handcoded, reference};
-use ipc_types::{CommandKind, DriveState, NUM_ARMS, OperatorCommand, PoseCorrection, ServoLaw};
+use ipc_types::{CommandKind, DriveState, MAX_ARMS, OperatorCommand, PoseCorrection, ServoLaw};
 use nalgebra::Vector6;
 use rt_controller::config::Config;
 use rt_controller::controller::{ArmInputs, Controller, CycleInputs};
 use rt_controller::kinematics::{DlsParams, SvdWarmStart, dls_solve, dls_solve_reference};
 
 fn setup() -> (Controller, CycleInputs, u64) {
-    let config = Config::load(std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../config/sim.toml"
-    )))
-    .expect("config");
+    setup_with("sim.toml", ServoLaw::Cnn)
+}
+
+/// The controller of `config/NAME`, armed and servoing with `law` (PBVS: to a goal 3 mm and
+/// 1 deg from the reference, which still feedback never reaches).
+fn setup_with(name: &str, law: ServoLaw) -> (Controller, CycleInputs, u64) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../config")
+        .join(name);
+    let config = Config::load(&path).expect("config");
     let p = config.params();
     let model = ArmModel::vs068();
     let mut inputs = CycleInputs {
         hal_ok: true,
         ..CycleInputs::default()
     };
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         let pose = reference::POSES[a];
         let q = model
             .ik_pose(&pose, &reference::ik_seed(&pose), &IkOptions::default())
@@ -58,7 +64,15 @@ fn setup() -> (Controller, CycleInputs, u64) {
         cycle(&mut c, &mut inputs, &mut t);
     }
     let mut servo = OperatorCommand::new(CommandKind::Servo, 2);
-    servo.law = ServoLaw::Cnn as u8;
+    servo.law = law as u8;
+    if law == ServoLaw::Pbvs {
+        servo.goal = reference::POSES.map(|p| {
+            let mut g = p;
+            g.pos_m[0] += 0.003;
+            g.rot_rad[2] += 1f64.to_radians();
+            g
+        });
+    }
     inputs.command = Some(servo);
     let reply = cycle(&mut c, &mut inputs, &mut t).expect("a reply to Servo");
     assert_eq!(reply.accepted, 1, "{reply:?}");
@@ -116,7 +130,7 @@ fn bench(cr: &mut Criterion) {
     // Here both arms sweep through joint space at up to 0.5 rad/s per joint (5e-4 rad a
     // cycle), so the warm start is one cycle old, as on a moving arm.
     let q0 = inputs.arms.map(|a| a.joints.q_rad);
-    let path: Vec<[[f64; 6]; NUM_ARMS]> = (0..1000)
+    let path: Vec<[[f64; 6]; MAX_ARMS]> = (0..1000)
         .map(|k| {
             let phase = 2.0 * std::f64::consts::PI * k as f64 / 1000.0;
             q0.map(|q| {
@@ -187,6 +201,23 @@ fn bench(cr: &mut Criterion) {
     cr.bench_function("fk_jacobian_one_arm_handcoded", |b| {
         b.iter(|| black_box(handcoded::fk_and_jacobian(black_box(&q))))
     });
+    // PBVS, two arms and one: the step sized by the configuration's arm count.
+    for (name, file) in [
+        ("step_both_arms_pbvs", "sim.toml"),
+        ("step_one_arm_pbvs", "sim-one-arm.toml"),
+    ] {
+        let (mut c, mut inputs, mut t) = setup_with(file, ServoLaw::Pbvs);
+        cr.bench_function(name, |b| {
+            b.iter(|| {
+                t += period;
+                new_samples(&mut inputs);
+                black_box(c.step(black_box(&inputs), t));
+            })
+        });
+        if !std::env::args().any(|a| a == "--test") {
+            assert_eq!(c.mode(), ipc_types::ControllerMode::Servoing, "{name}");
+        }
+    }
     // A measurement runs each step millions of times with corrections arriving: the loop must
     // still be servoing at the end, or the figures were of another path. Criterion's test mode
     // (`-- --test`, the suite's one pass of every bench) runs each closure once, too few cycles

@@ -14,7 +14,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use ipc_types::{NUM_ARMS, ServoLaw};
+use ipc_types::{MAX_ARMS, ServoLaw};
 use rt_controller::app::{self, Options};
 use rt_controller::config::Config;
 use rt_controller::controller::ArmInputs;
@@ -44,8 +44,9 @@ fn run<C: sim_hal::contact::ContactModel>(
     world: World<C>,
     opts: &Options,
 ) -> anyhow::Result<()> {
-    let mut cell = HalCell::new(LockstepCell::new(world));
-    let mut scratch = [ArmInputs::default(); NUM_ARMS];
+    let arms = world.arm_count();
+    let mut cell = HalCell::with_arms(LockstepCell::new(world), arms);
+    let mut scratch = [ArmInputs::default(); MAX_ARMS];
     cell.exchange(0, &mut scratch);
     cell.tare_all().context("taring the F/T sensors")?;
     let stop = AtomicBool::new(false);
@@ -65,9 +66,8 @@ fn main() -> anyhow::Result<()> {
     let wc = WorldConfig {
         period_ns: p.period_ns,
         seed: sim.seed,
-        initial_q_rad: sim
-            .initial_q_deg
-            .map(|q| q.map(|arm| arm.map(f64::to_radians))),
+        arms: p.arm_count,
+        initial_q_rad: sim.initial_q_rad(),
         ..WorldConfig::default()
     };
     let opts = Options {

@@ -23,7 +23,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use ipc_types::{NUM_ARMS, NUM_JOINTS, POSE_DIM, ServoLaw, axis};
+use ipc_types::{CNN_ARMS, MAX_ARMS, NUM_JOINTS, POSE_DIM, ServoLaw, axis};
 use serde::Deserialize;
 
 use crate::history::HISTORY_CAPACITY;
@@ -537,9 +537,10 @@ pub struct HalConfig {
 #[serde(deny_unknown_fields)]
 pub struct CanFtBackend {
     pub interface: String,
-    /// Base identifier of arm A's and arm B's sensor (each answers on base + 5 and base + 6).
-    #[serde(default = "default_can_ft_base_ids")]
-    pub base_ids: [u16; NUM_ARMS],
+    /// Base identifier of each arm's sensor, one per `[[arms]]` table (each answers on
+    /// base + 5 and base + 6); absent: 0x100, 0x110, ... in the arms' order.
+    #[serde(default)]
+    pub base_ids: Option<Vec<u16>>,
     /// Sensor counts per newton and per newton metre (int16 on the wire).
     #[serde(default = "default_can_counts_per_force")]
     pub counts_per_force: f64,
@@ -548,10 +549,6 @@ pub struct CanFtBackend {
     /// How long an exchange waits for the replies after the drive bus's exchange, us.
     #[serde(default = "default_receive_timeout_us")]
     pub receive_timeout_us: f64,
-}
-
-fn default_can_ft_base_ids() -> [u16; NUM_ARMS] {
-    [0x100, 0x110]
 }
 
 fn default_can_counts_per_force() -> f64 {
@@ -563,14 +560,22 @@ fn default_can_counts_per_torque() -> f64 {
 }
 
 impl CanFtBackend {
-    /// The `hal::can` configuration (checked by [`Config::validate`]).
-    pub fn can_ft_config(&self) -> hal::can::CanFtConfig {
+    /// The `hal::can` configuration of `arms` sensors (checked by [`Config::validate`]).
+    pub fn can_ft_config(&self, arms: usize) -> hal::can::CanFtConfig {
+        let mut base_ids = [0u16; MAX_ARMS];
+        for (a, b) in base_ids.iter_mut().enumerate().take(arms) {
+            *b = match &self.base_ids {
+                Some(given) => given.get(a).copied().unwrap_or(0),
+                None => 0x100 + 0x10 * a as u16,
+            };
+        }
         hal::can::CanFtConfig {
-            base_ids: self.base_ids,
+            arms,
+            base_ids,
             scaling: [hal::can::ati::Scaling {
                 counts_per_force: self.counts_per_force,
                 counts_per_torque: self.counts_per_torque,
-            }; NUM_ARMS],
+            }; MAX_ARMS],
             receive_timeout: std::time::Duration::from_secs_f64(self.receive_timeout_us * 1e-6),
         }
     }
@@ -586,14 +591,29 @@ pub struct SimBackend {
     /// Seed of the simulated world.
     #[serde(default)]
     pub seed: u64,
-    /// Initial joint positions per arm, deg; absent: the simulator's home.
+    /// Initial joint positions per arm (one row per `[[arms]]` table), deg; absent: the
+    /// simulator's home.
     #[serde(default)]
-    pub initial_q_deg: Option<[[f64; NUM_JOINTS]; NUM_ARMS]>,
+    pub initial_q_deg: Option<Vec<[f64; NUM_JOINTS]>>,
     /// `bus` mode: how long the world process may go without new inputs before the cell
     /// counts as lost (then `max_consecutive_overruns` more cycles and the controller faults),
     /// ms. At least one control period.
     #[serde(default = "default_lost_after_ms")]
     pub lost_after_ms: f64,
+}
+
+impl SimBackend {
+    /// `initial_q_deg` in radians as the simulator takes it (one row per arm; the rows of
+    /// arms the cell does not have are zero and never read).
+    pub fn initial_q_rad(&self) -> Option<[[f64; NUM_JOINTS]; MAX_ARMS]> {
+        self.initial_q_deg.as_ref().map(|rows| {
+            let mut q = [[0.0; NUM_JOINTS]; MAX_ARMS];
+            for (o, r) in q.iter_mut().zip(rows) {
+                *o = r.map(f64::to_radians);
+            }
+            q
+        })
+    }
 }
 
 fn default_lost_after_ms() -> f64 {
@@ -614,13 +634,14 @@ pub enum SimMode {
 #[serde(deny_unknown_fields)]
 pub struct EthercatBackend {
     pub interface: String,
-    /// Slave positions (1-based, wire order) of arm A's six drives, arm B's six drives;
-    /// absent: 1..=6 and 7..=12.
+    /// Slave positions (1-based, wire order) of each arm's six drives, one row per
+    /// `[[arms]]` table; absent: 1..=6, 7..=12, ... in the arms' order.
     #[serde(default)]
-    pub drive_positions: Option<[[u16; NUM_JOINTS]; NUM_ARMS]>,
-    /// Slave positions of the two force/torque sensors; absent: 13 and 14.
+    pub drive_positions: Option<Vec<[u16; NUM_JOINTS]>>,
+    /// Slave positions of the arms' force/torque sensors, one per arm; absent: after the
+    /// drives (13 and 14 for two arms, 7 for one).
     #[serde(default)]
-    pub ft_positions: Option<[u16; NUM_ARMS]>,
+    pub ft_positions: Option<Vec<u16>>,
     /// `[vendor id, product code]` every drive must report; absent: the simulator's.
     #[serde(default)]
     pub drive_identity: Option<[u32; 2]>,
@@ -661,23 +682,32 @@ fn default_receive_timeout_us() -> f64 {
 }
 
 impl EthercatBackend {
-    /// The drive positions, defaults filled in.
-    pub fn drive_positions(&self) -> [[u16; NUM_JOINTS]; NUM_ARMS] {
-        self.drive_positions.unwrap_or_else(|| {
-            let mut p = [[0u16; NUM_JOINTS]; NUM_ARMS];
-            for (a, arm) in p.iter_mut().enumerate() {
-                for (j, v) in arm.iter_mut().enumerate() {
-                    *v = (a * NUM_JOINTS + j + 1) as u16;
-                }
+    /// The drive positions of `arms` arms, defaults filled in (the slots of arms beyond
+    /// `arms` stay 0).
+    pub fn drive_positions(&self, arms: usize) -> [[u16; NUM_JOINTS]; MAX_ARMS] {
+        let mut p = [[0u16; NUM_JOINTS]; MAX_ARMS];
+        for (a, arm) in p.iter_mut().enumerate().take(arms) {
+            for (j, v) in arm.iter_mut().enumerate() {
+                *v = match &self.drive_positions {
+                    Some(given) => given.get(a).map_or(0, |row| row[j]),
+                    None => (a * NUM_JOINTS + j + 1) as u16,
+                };
             }
-            p
-        })
+        }
+        p
     }
 
-    /// The sensor positions, defaults filled in.
-    pub fn ft_positions(&self) -> [u16; NUM_ARMS] {
-        let n = (NUM_ARMS * NUM_JOINTS) as u16;
-        self.ft_positions.unwrap_or([n + 1, n + 2])
+    /// The sensor positions of `arms` arms, defaults filled in.
+    pub fn ft_positions(&self, arms: usize) -> [u16; MAX_ARMS] {
+        let n = (arms * NUM_JOINTS) as u16;
+        let mut p = [0u16; MAX_ARMS];
+        for (a, v) in p.iter_mut().enumerate().take(arms) {
+            *v = match &self.ft_positions {
+                Some(given) => given.get(a).copied().unwrap_or(0),
+                None => n + 1 + a as u16,
+            };
+        }
+        p
     }
 }
 
@@ -687,9 +717,9 @@ impl EthercatBackend {
 pub struct CanopenBackend {
     pub interface: String,
     #[serde(default)]
-    pub node_ids: Option<[[u8; NUM_JOINTS]; NUM_ARMS]>,
+    pub node_ids: Option<Vec<[u8; NUM_JOINTS]>>,
     #[serde(default)]
-    pub ft_base_ids: Option<[u16; NUM_ARMS]>,
+    pub ft_base_ids: Option<Vec<u16>>,
 }
 
 /// Names of the joints' and pose components in key paths.
@@ -820,23 +850,36 @@ impl Config {
                 expected: "at least one of \"x\", \"y\", \"z\", \"rx\", \"ry\", \"rz\"".to_owned(),
             });
         }
-        if self.arms.len() != NUM_ARMS {
+        if self.arms.is_empty() || self.arms.len() > MAX_ARMS {
             return Err(ConfigError::OutOfRange {
                 file: file.to_owned(),
                 path: "arms".to_owned(),
                 value: format!("{} [[arms]] tables", self.arms.len()),
-                expected: format!("exactly {NUM_ARMS} (arm A, then arm B)"),
+                expected: format!("1..={MAX_ARMS} (the build's most arms; arm A first)"),
             });
         }
         for (i, arm) in self.arms.iter().enumerate() {
             self.validate_arm(&c, i, arm)?;
         }
-        if self.arms[0].name == self.arms[1].name {
+        for (i, arm) in self.arms.iter().enumerate() {
+            if let Some(first) = self.arms[..i].iter().position(|o| o.name == arm.name) {
+                return Err(c.inconsistent(
+                    &format!("arms[{i}].name"),
+                    format!("{:?}", arm.name),
+                    format!("arms[{first}].name = {:?}", self.arms[first].name),
+                    "arm names must differ",
+                ));
+            }
+        }
+        if self.default_law == LawName::Cnn && self.arms.len() != CNN_ARMS {
             return Err(c.inconsistent(
-                "arms[1].name",
-                format!("{:?}", self.arms[1].name),
-                format!("arms[0].name = {:?}", self.arms[0].name),
-                "arm names must differ",
+                "default_law",
+                "\"cnn\"".to_owned(),
+                format!("{} [[arms]] tables", self.arms.len()),
+                &format!(
+                    "the CNN law's model (DEFINET) estimates {CNN_ARMS} arms from one image; \
+                     a cell of another arm count servos with \"pbvs\" or \"ibvs\""
+                ),
             ));
         }
 
@@ -1093,6 +1136,7 @@ impl Config {
         if let Some(sim) = &h.sim
             && let Some(q0) = &sim.initial_q_deg
         {
+            self.per_arm(&c, "hal.sim.initial_q_deg", q0.len())?;
             for (a, q) in q0.iter().enumerate() {
                 for (j, v) in q.iter().enumerate() {
                     let lim = models[a].limits();
@@ -1116,11 +1160,11 @@ impl Config {
         if let Some(e) = &h.can_ft {
             self.validate_can_ft(&c, e)?;
             if let Some(ec) = &h.ethercat
-                && let Some(p) = ec.ft_positions
+                && let Some(p) = &ec.ft_positions
             {
                 return Err(c.inconsistent(
                     "hal.ethercat.ft_positions",
-                    format!("[{}, {}]", p[0], p[1]),
+                    format!("{p:?}"),
                     format!("[hal.can_ft] interface = {:?}", e.interface),
                     "no sensor positions on the EtherCAT line when the sensors are read over CAN",
                 ));
@@ -1148,11 +1192,19 @@ impl Config {
                 expected: "a network interface name".to_owned(),
             });
         }
-        let n = NUM_ARMS * NUM_JOINTS + NUM_ARMS;
+        let arms = self.arms.len();
+        if let Some(d) = &e.drive_positions {
+            self.per_arm(c, "hal.ethercat.drive_positions", d.len())?;
+        }
+        if let Some(f) = &e.ft_positions {
+            self.per_arm(c, "hal.ethercat.ft_positions", f.len())?;
+        }
+        let n = arms * NUM_JOINTS + arms;
         let mut seen = vec![None::<String>; n + 1];
-        let drives = e.drive_positions();
+        let drives = e.drive_positions(arms);
         let named = drives
             .iter()
+            .take(arms)
             .enumerate()
             .flat_map(|(a, arm)| {
                 arm.iter()
@@ -1160,8 +1212,9 @@ impl Config {
                     .map(move |(j, p)| (format!("hal.ethercat.drive_positions[{a}][{j}]"), *p))
             })
             .chain(
-                e.ft_positions()
+                e.ft_positions(arms)
                     .into_iter()
+                    .take(arms)
                     .enumerate()
                     .map(|(a, p)| (format!("hal.ethercat.ft_positions[{a}]"), p)),
             );
@@ -1248,14 +1301,37 @@ impl Config {
             period_us,
             " us (one control period)",
         )?;
-        e.can_ft_config()
-            .check()
-            .map_err(|why| ConfigError::OutOfRange {
-                file: c.file.to_owned(),
-                path: "hal.can_ft.base_ids".to_owned(),
-                value: format!("[{:#05x}, {:#05x}]", e.base_ids[0], e.base_ids[1]),
-                expected: why,
-            })
+        let arms = self.arms.len();
+        if let Some(b) = &e.base_ids {
+            self.per_arm(c, "hal.can_ft.base_ids", b.len())?;
+        }
+        let cfg = e.can_ft_config(arms);
+        cfg.check().map_err(|why| ConfigError::OutOfRange {
+            file: c.file.to_owned(),
+            path: "hal.can_ft.base_ids".to_owned(),
+            value: format!(
+                "[{}]",
+                cfg.base_ids[..arms]
+                    .iter()
+                    .map(|b| format!("{b:#05x}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            expected: why,
+        })
+    }
+
+    /// A per-arm list must have one entry per `[[arms]]` table.
+    fn per_arm(&self, c: &Checker<'_>, path: &str, len: usize) -> Result<(), ConfigError> {
+        if len == self.arms.len() {
+            return Ok(());
+        }
+        Err(c.inconsistent(
+            path,
+            format!("{len} entries"),
+            format!("{} [[arms]] tables", self.arms.len()),
+            "one entry per arm, in the arms' order",
+        ))
     }
 
     fn validate_pose(&self, c: &Checker<'_>, path: &str, p: &PoseMmDeg) -> Result<(), ConfigError> {
@@ -1552,11 +1628,14 @@ impl Config {
                 offset_m: s.offset_mm.map(|v| v * 1e-3),
             };
         }
-        let reference = [0, 1].map(|a| match &self.arms[a].reference_pose {
+        // The slots of arms the cell does not have repeat arm A's (never read).
+        let arm = |a: usize| if a < self.arms.len() { a } else { 0 };
+        let reference = core::array::from_fn(|a| match &self.arms[arm(a)].reference_pose {
             Some(p) => pose_from_mm_deg(p).to_array(),
             None => hal::kinematics::reference::POSES[a].to_array(),
         });
         Params {
+            arm_count: self.arms.len(),
             rate_hz: self.rate_hz,
             period_ns: 1_000_000_000 / self.rate_hz as u64,
             axes_mask: self.axes_mask(),
@@ -1571,8 +1650,8 @@ impl Config {
             qdd_max: l.joint_acceleration_rad_s2,
             qddd_max: l.joint_jerk_rad_s3,
             joint_margin_rad: l.joint_margin_deg.to_radians(),
-            joint_limits: [0, 1].map(|a| self.joint_limits_rad(a)),
-            arm_models: [0, 1].map(|a| self.models[a]),
+            joint_limits: core::array::from_fn(|a| self.joint_limits_rad(arm(a))),
+            arm_models: core::array::from_fn(|a| self.models[arm(a)]),
             force_max_n: l.force_n,
             torque_max_nm: l.torque_nm,
             box_half: [
@@ -1600,10 +1679,12 @@ impl Config {
                 cy: self.camera.cy_px,
                 pose_in_cell: pose_from_mm_deg(&self.camera.pose_in_cell),
             },
-            base_in_cell: [0, 1].map(|a| pose_from_mm_deg(&self.arms[a].base_in_cell)),
-            ft_bias: [0, 1].map(|a| ipc_types::Wrench {
-                force_n: self.arms[a].ft_bias.force_n,
-                torque_nm: self.arms[a].ft_bias.torque_nm,
+            base_in_cell: core::array::from_fn(|a| {
+                pose_from_mm_deg(&self.arms[arm(a)].base_in_cell)
+            }),
+            ft_bias: core::array::from_fn(|a| ipc_types::Wrench {
+                force_n: self.arms[arm(a)].ft_bias.force_n,
+                torque_nm: self.arms[arm(a)].ft_bias.torque_nm,
             }),
         }
     }
@@ -1639,6 +1720,9 @@ pub struct CameraParams {
 /// The validated configuration in the hard loop's units (SI, fixed-size).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Params {
+    /// Arms of the cell, 1..=[`MAX_ARMS`]: the per-arm arrays' first `arm_count` slots are the
+    /// arms', the others are never read.
+    pub arm_count: usize,
     pub rate_hz: u32,
     pub period_ns: u64,
     pub axes_mask: u8,
@@ -1654,15 +1738,15 @@ pub struct Params {
     pub qddd_max: [f64; NUM_JOINTS],
     pub joint_margin_rad: f64,
     /// Joint position limits per arm, `[min, max]` rad.
-    pub joint_limits: [[[f64; 2]; NUM_JOINTS]; NUM_ARMS],
+    pub joint_limits: [[[f64; 2]; NUM_JOINTS]; MAX_ARMS],
     /// Each arm's kinematics (in its base frame) with its limits as configured.
-    pub arm_models: [ArmModel; NUM_ARMS],
+    pub arm_models: [ArmModel; MAX_ARMS],
     pub force_max_n: f64,
     pub torque_max_nm: f64,
     /// Task-space half-widths `[m, m, m, rad, rad, rad]`.
     pub box_half: [f64; POSE_DIM],
     /// Reference pose per arm as `[x, y, z, rx, ry, rz]`.
-    pub reference: [[f64; POSE_DIM]; NUM_ARMS],
+    pub reference: [[f64; POSE_DIM]; MAX_ARMS],
     pub stale_ns: u64,
     pub max_consecutive_overruns: u32,
     pub enable_timeout_ns: u64,
@@ -1673,9 +1757,9 @@ pub struct Params {
     pub dls_damping_max: f64,
     pub dls_sigma_threshold: f64,
     pub camera: CameraParams,
-    pub base_in_cell: [ipc_types::Pose; NUM_ARMS],
+    pub base_in_cell: [ipc_types::Pose; MAX_ARMS],
     /// Calibrated F/T bias per arm, sensor frame.
-    pub ft_bias: [ipc_types::Wrench; NUM_ARMS],
+    pub ft_bias: [ipc_types::Wrench; MAX_ARMS],
 }
 
 #[cfg(test)]
@@ -1706,6 +1790,65 @@ mod tests {
         assert!((p.box_half[0] - 0.005).abs() < 1e-12);
         assert!((p.box_half[5] - 5f64.to_radians()).abs() < 1e-12);
         assert_eq!(c.hal.backend, BackendName::Sim);
+    }
+
+    fn one_arm_text() -> String {
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/sim-one-arm.toml"
+        ))
+        .expect("config/sim-one-arm.toml")
+    }
+
+    #[test]
+    fn the_one_arm_config_is_valid_and_sizes_the_loop_to_one_arm() {
+        let c = Config::parse(&one_arm_text(), "config/sim-one-arm.toml").expect("valid");
+        let p = c.params();
+        assert_eq!(p.arm_count, 1);
+        assert_eq!(c.default_law, LawName::Pbvs);
+        // The unused slot repeats arm A's values (never read).
+        assert_eq!(p.joint_limits[1], p.joint_limits[0]);
+        let two = Config::parse(&sim_text(), "config/sim.toml").expect("valid");
+        assert_eq!(two.params().arm_count, 2);
+        assert_eq!(p.reference[0], two.params().reference[0]);
+    }
+
+    #[test]
+    fn arm_counts_outside_the_builds_range_and_the_cnn_law_on_one_arm_are_refused() {
+        let e = err_of(&one_arm_text().replace("default_law = \"pbvs\"", "default_law = \"cnn\""));
+        assert!(
+            e.contains("key `default_law` = \"cnn\" is inconsistent with 1 [[arms]] tables")
+                && e.contains("estimates 2 arms from one image"),
+            "{e}"
+        );
+        let one = one_arm_text();
+        let arm_a = &one[one.find("[[arms]]\nname").unwrap()..one.find("[gains]").unwrap()];
+        let three = sim_text().replace(
+            "[gains]",
+            &format!("{}[gains]", arm_a.replace("\"A\"", "\"C\"")),
+        );
+        let e = err_of(&three);
+        assert!(
+            e.contains("key `arms` = 3 [[arms]] tables") && e.contains("1..=2"),
+            "{e}"
+        );
+        let none: String = one_arm_text().replace(arm_a, "");
+        let e = err_of(&none);
+        assert!(e.contains("arms"), "{e}");
+        let e = err_of(&sim_text().replace("name = \"B\"", "name = \"A\""));
+        assert!(
+            e.contains("arms[1].name") && e.contains("arms[0].name = \"A\""),
+            "{e}"
+        );
+        // A per-arm list has one entry per arm.
+        let e = err_of(&one_arm_text().replace(
+            "lost_after_ms = 60.0",
+            "lost_after_ms = 60.0\ninitial_q_deg = [[0.0, 0.0, 90.0, 0.0, 90.0, 0.0], [0.0, 0.0, 90.0, 0.0, 90.0, 0.0]]",
+        ));
+        assert!(
+            e.contains("hal.sim.initial_q_deg` = 2 entries is inconsistent with 1 [[arms]] tables"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1868,8 +2011,11 @@ mod tests {
         let c =
             Config::parse(&ethercat_text("interface = \"ecm0\"\n"), "test.toml").expect("valid");
         let e = c.hal.ethercat.as_ref().expect("section");
-        assert_eq!(e.drive_positions()[1][5], 12);
-        assert_eq!(e.ft_positions(), [13, 14]);
+        assert_eq!(e.drive_positions(2)[1][5], 12);
+        assert_eq!(e.ft_positions(2), [13, 14]);
+        // A one-arm line: its six drives, then its sensor.
+        assert_eq!(e.drive_positions(1), [[1, 2, 3, 4, 5, 6], [0; 6]]);
+        assert_eq!(e.ft_positions(1), [7, 0]);
         assert_eq!(e.receive_timeout_us, 500.0);
         assert_eq!(e.state_check_ms, 100.0);
     }
@@ -1904,8 +2050,16 @@ mod tests {
         let text = |section: &str| sim_text() + "\n[hal.can_ft]\n" + section;
         let c = Config::parse(&text("interface = \"can0\"\n"), "test.toml").expect("valid");
         let e = c.hal.can_ft.as_ref().expect("section");
-        assert_eq!(e.base_ids, [0x100, 0x110]);
-        assert_eq!(e.can_ft_config().scaling[1], hal::can::ati::Scaling::SIM);
+        assert_eq!(e.base_ids, None);
+        assert_eq!(e.can_ft_config(2).base_ids, [0x100, 0x110]);
+        assert_eq!(e.can_ft_config(2).scaling[1], hal::can::ati::Scaling::SIM);
+        let e = err_of(&text("interface = \"can0\"\nbase_ids = [256]\n"));
+        assert!(
+            e.contains("hal.can_ft.base_ids` = 1 entries")
+                && e.contains("2 [[arms]] tables")
+                && e.contains("one entry per arm"),
+            "{e}"
+        );
         let e = err_of(&text("interface = \"can0\"\nbase_ids = [256, 260]\n"));
         assert!(
             e.contains("hal.can_ft.base_ids") && e.contains("[0x100, 0x104]"),
@@ -1947,7 +2101,7 @@ mod tests {
     }
 
     #[test]
-    fn wrong_arm_count() {
+    fn the_shipped_cnn_config_without_arm_b_is_refused_for_its_law() {
         let text = sim_text();
         let cut = text.rfind("[[arms]]").expect("two arms");
         let end = text[cut..]
@@ -1958,7 +2112,9 @@ mod tests {
         let e = err_of(&one_arm);
         assert_eq!(
             e,
-            "test.toml: key `arms` = 1 [[arms]] tables: out of range, expected exactly 2 (arm A, then arm B)"
+            "test.toml: key `default_law` = \"cnn\" is inconsistent with 1 [[arms]] tables: the CNN \
+             law's model (DEFINET) estimates 2 arms from one image; a cell of another arm count \
+             servos with \"pbvs\" or \"ibvs\""
         );
     }
 

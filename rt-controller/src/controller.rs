@@ -30,9 +30,9 @@
 use hal::kinematics::{ArmModel, isometry_to_pose};
 use hal::{FtReading, JointFeedback, PowerRequest};
 use ipc_types::{
-    CommandKind, CommandReply, ControllerMode, ControllerStatus, DriveState, NUM_ARMS, NUM_JOINTS,
-    OperatorCommand, POSE_DIM, PoseCorrection, RejectReason, RobotState, SCHEMA_VERSION, ServoLaw,
-    Wrench, fault, safety,
+    CNN_ARMS, CommandKind, CommandReply, ControllerMode, ControllerStatus, DriveState, MAX_ARMS,
+    NUM_JOINTS, OperatorCommand, POSE_DIM, PoseCorrection, RejectReason, RobotState,
+    SCHEMA_VERSION, ServoLaw, Wrench, fault, safety,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
 
@@ -77,25 +77,28 @@ impl Default for ArmInputs {
 pub struct FeatureObservation {
     /// Capture time of the image the features come from.
     pub stamp_ns: u64,
-    pub points_px: [[f64; 2]; NUM_ARMS],
+    pub points_px: [[f64; 2]; MAX_ARMS],
+    /// Per arm: its feature was found in this image.
+    pub found: [bool; MAX_ARMS],
 }
 
 impl FeatureObservation {
-    /// Perception's features of one frame, when both arms' were found (IBVS servos both arms
-    /// on one image; an arm whose feature was not found leaves the last observation to go
-    /// stale, so the arms hold).
-    pub fn from_message(f: &ipc_types::ImageFeatures) -> Option<Self> {
-        f.both().map(|points_px| Self {
+    /// Perception's features of one frame. The controller takes it only when the features of
+    /// every arm it drives were found (IBVS servos every arm on one image; an arm whose
+    /// feature was not found leaves the last observation to go stale, so the arms hold).
+    pub fn from_message(f: &ipc_types::ImageFeatures) -> Self {
+        Self {
             stamp_ns: f.image_stamp_ns,
-            points_px,
-        })
+            points_px: f.points_px,
+            found: f.found.map(|v| v != 0),
+        }
     }
 }
 
 /// Everything one step consumes.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleInputs {
-    pub arms: [ArmInputs; NUM_ARMS],
+    pub arms: [ArmInputs; MAX_ARMS],
     /// False when this cycle's bus exchange failed (the feedback is then the last good one).
     pub hal_ok: bool,
     /// The newest correction, if one arrived since the last cycle.
@@ -113,9 +116,9 @@ pub struct CycleInputs {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleOutputs {
     /// Joint velocity commands, after the whole safety pipeline.
-    pub qd_cmd: [[f64; NUM_JOINTS]; NUM_ARMS],
+    pub qd_cmd: [[f64; NUM_JOINTS]; MAX_ARMS],
     /// Power requests to stage this cycle (edges only).
-    pub power: [Option<PowerRequest>; NUM_ARMS],
+    pub power: [Option<PowerRequest>; MAX_ARMS],
     /// Reply to [`CycleInputs::command`].
     pub reply: Option<CommandReply>,
     pub state: RobotState,
@@ -149,41 +152,43 @@ pub struct Controller {
     p: Params,
     dt: f64,
     dls: DlsParams,
-    models: [ArmModel; NUM_ARMS],
-    camera_from_base: [Isometry3<f64>; NUM_ARMS],
+    models: [ArmModel; MAX_ARMS],
+    camera_from_base: [Isometry3<f64>; MAX_ARMS],
     mode: ControllerMode,
     hold_reason: HoldReason,
     laws: Laws,
-    history: [PoseHistory<HISTORY_CAPACITY>; NUM_ARMS],
+    history: [PoseHistory<HISTORY_CAPACITY>; MAX_ARMS],
     /// Current flange pose per arm (from the last good feedback).
-    pose: [PoseVec; NUM_ARMS],
+    pose: [PoseVec; MAX_ARMS],
     pose_valid: bool,
-    reference: [PoseVec; NUM_ARMS],
-    target: [PoseVec; NUM_ARMS],
-    limiter: [RateLimiter; NUM_ARMS],
+    reference: [PoseVec; MAX_ARMS],
+    target: [PoseVec; MAX_ARMS],
+    limiter: [RateLimiter; MAX_ARMS],
     /// Last cycle's right singular vectors of each arm's Jacobian (start of the next SVD).
-    svd_warm: [SvdWarmStart; NUM_ARMS],
+    svd_warm: [SvdWarmStart; MAX_ARMS],
     fault_bits: u32,
     fault_log: FaultLog,
     fault_since_ns: u64,
     disabled_after_fault: bool,
-    pending_power: [Option<PowerRequest>; NUM_ARMS],
+    pending_power: [Option<PowerRequest>; MAX_ARMS],
     enable_requested_ns: Option<u64>,
     drives_up: bool,
     /// Arms of which a drive reported Fault in the newest feedback.
-    drive_fault: [bool; NUM_ARMS],
+    drive_fault: [bool; MAX_ARMS],
     shutdown: bool,
     shutdown_complete: bool,
     consecutive_hal_errors: u32,
     correction_image_ns: Option<u64>,
     correction_seq: u64,
+    /// The correction this cycle applied: its image's capture stamp and its publication stamp.
+    applied: Option<(u64, u64)>,
     corrections_received: u64,
     corrections_rejected: u64,
     feature_stamp_ns: Option<u64>,
-    feature_px: [[f64; 2]; NUM_ARMS],
-    ft_last_counter: [u32; NUM_ARMS],
-    ft_frozen: [u32; NUM_ARMS],
-    ft_alive: [bool; NUM_ARMS],
+    feature_px: [[f64; 2]; MAX_ARMS],
+    ft_last_counter: [u32; MAX_ARMS],
+    ft_frozen: [u32; MAX_ARMS],
+    ft_alive: [bool; MAX_ARMS],
     cycle: u64,
     now_ns: u64,
     out: CycleOutputs,
@@ -201,10 +206,12 @@ fn iso(p: &ipc_types::Pose) -> Isometry3<f64> {
 }
 
 impl Controller {
-    /// A controller in [`ControllerMode::Idle`] for validated `params`.
-    pub fn new(params: Params) -> Self {
+    /// A controller in [`ControllerMode::Idle`] for validated `params` (an arm count outside
+    /// 1..=[`MAX_ARMS`], which the configuration refuses, is clamped into it).
+    pub fn new(mut params: Params) -> Self {
+        params.arm_count = params.arm_count.clamp(1, MAX_ARMS);
         let cam = iso(&params.camera.pose_in_cell).inverse();
-        let camera_from_base = [0, 1].map(|a| cam * iso(&params.base_in_cell[a]));
+        let camera_from_base = params.base_in_cell.map(|b| cam * iso(&b));
         let reference = params.reference;
         Self {
             dt: params.period_ns as f64 * 1e-9,
@@ -218,38 +225,39 @@ impl Controller {
             mode: ControllerMode::Idle,
             hold_reason: HoldReason::Operator,
             laws: Laws::new(&params),
-            history: [PoseHistory::new(), PoseHistory::new()],
+            history: core::array::from_fn(|_| PoseHistory::new()),
             pose: reference,
             pose_valid: false,
             reference,
             target: reference,
-            limiter: [RateLimiter::new(); NUM_ARMS],
-            svd_warm: [SvdWarmStart::new(); NUM_ARMS],
+            limiter: [RateLimiter::new(); MAX_ARMS],
+            svd_warm: [SvdWarmStart::new(); MAX_ARMS],
             fault_bits: 0,
             fault_log: FaultLog::new(),
             fault_since_ns: 0,
             disabled_after_fault: false,
-            pending_power: [None; NUM_ARMS],
+            pending_power: [None; MAX_ARMS],
             enable_requested_ns: None,
             drives_up: false,
-            drive_fault: [false; NUM_ARMS],
+            drive_fault: [false; MAX_ARMS],
             shutdown: false,
             shutdown_complete: false,
             consecutive_hal_errors: 0,
             correction_image_ns: None,
             correction_seq: 0,
+            applied: None,
             corrections_received: 0,
             corrections_rejected: 0,
             feature_stamp_ns: None,
-            feature_px: [[0.0; 2]; NUM_ARMS],
-            ft_last_counter: [0; NUM_ARMS],
-            ft_frozen: [0; NUM_ARMS],
-            ft_alive: [false; NUM_ARMS],
+            feature_px: [[0.0; 2]; MAX_ARMS],
+            ft_last_counter: [0; MAX_ARMS],
+            ft_frozen: [0; MAX_ARMS],
+            ft_alive: [false; MAX_ARMS],
             cycle: 0,
             now_ns: 0,
             out: CycleOutputs {
-                qd_cmd: [[0.0; NUM_JOINTS]; NUM_ARMS],
-                power: [None; NUM_ARMS],
+                qd_cmd: [[0.0; NUM_JOINTS]; MAX_ARMS],
+                power: [None; MAX_ARMS],
                 reply: None,
                 state: RobotState::new(0, 0),
                 status: ControllerStatus::new(0, 0),
@@ -293,17 +301,17 @@ impl Controller {
 
     /// Current flange pose of `arm` as `[x, y, z, rx, ry, rz]`.
     pub fn pose(&self, arm: usize) -> PoseVec {
-        self.pose[arm.min(NUM_ARMS - 1)]
+        self.pose[arm.min(MAX_ARMS - 1)]
     }
 
     /// The reference pose (task-space box centre) of `arm`.
     pub fn reference(&self, arm: usize) -> PoseVec {
-        self.reference[arm.min(NUM_ARMS - 1)]
+        self.reference[arm.min(MAX_ARMS - 1)]
     }
 
     /// The shaped target r* of `arm` last cycle.
     pub fn target(&self, arm: usize) -> PoseVec {
-        self.target[arm.min(NUM_ARMS - 1)]
+        self.target[arm.min(MAX_ARMS - 1)]
     }
 
     /// Corrections refused (non-finite, too old, unknown schema).
@@ -313,12 +321,12 @@ impl Controller {
 
     /// The kinematic model of `arm`.
     pub fn model(&self, arm: usize) -> &ArmModel {
-        &self.models[arm.min(NUM_ARMS - 1)]
+        &self.models[arm.min(MAX_ARMS - 1)]
     }
 
     /// The camera frame seen from `arm`'s base.
     pub fn camera_from_base(&self, arm: usize) -> &Isometry3<f64> {
-        &self.camera_from_base[arm.min(NUM_ARMS - 1)]
+        &self.camera_from_base[arm.min(MAX_ARMS - 1)]
     }
 
     /// The last outputs.
@@ -356,7 +364,16 @@ impl Controller {
     }
 
     fn request_power(&mut self, r: PowerRequest) {
-        self.pending_power = [Some(r); NUM_ARMS];
+        self.pending_power[..self.p.arm_count].fill(Some(r));
+    }
+
+    /// The arms of the cell: the per-arm arrays' slots in use.
+    fn arms(&self) -> core::ops::Range<usize> {
+        0..self.p.arm_count
+    }
+
+    fn any_drive_fault(&self) -> bool {
+        self.drive_fault[self.arms()].iter().any(|f| *f)
     }
 
     /// Handles one operator command and answers it. Power requests it causes go out with the
@@ -383,7 +400,7 @@ impl Controller {
             CommandKind::Ping => (true, RejectReason::None),
             CommandKind::CaptureTarget => (false, RejectReason::WrongMode),
             CommandKind::Arm => match self.mode {
-                M::Idle if self.drive_fault.iter().any(|f| *f) => (false, RejectReason::NotReady),
+                M::Idle if self.any_drive_fault() => (false, RejectReason::NotReady),
                 M::Idle => {
                     self.mode = M::Enabled;
                     self.request_power(PowerRequest::Enable);
@@ -416,8 +433,7 @@ impl Controller {
                 (true, RejectReason::None)
             }
             CommandKind::Reset => {
-                let idle_faulted_drives =
-                    self.mode == M::Idle && self.drive_fault.iter().any(|f| *f);
+                let idle_faulted_drives = self.mode == M::Idle && self.any_drive_fault();
                 if self.mode != M::Fault && !idle_faulted_drives {
                     return (false, RejectReason::WrongMode);
                 }
@@ -426,8 +442,8 @@ impl Controller {
                 self.consecutive_hal_errors = 0;
                 self.enable_requested_ns = None;
                 self.drives_up = false;
-                self.ft_alive = [false; NUM_ARMS];
-                self.ft_frozen = [0; NUM_ARMS];
+                self.ft_alive = [false; MAX_ARMS];
+                self.ft_frozen = [0; MAX_ARMS];
                 self.request_power(PowerRequest::FaultReset);
                 (true, RejectReason::None)
             }
@@ -447,6 +463,11 @@ impl Controller {
         let Some(law) = ServoLaw::from_code(cmd.law) else {
             return (false, RejectReason::UnknownCode);
         };
+        // The network estimates both arms of the DEFINET cell from one image: on a cell of
+        // another arm count its corrections mean nothing, whatever the mode.
+        if law == ServoLaw::Cnn && self.p.arm_count != CNN_ARMS {
+            return (false, RejectReason::Unsupported);
+        }
         match self.mode {
             M::Enabled | M::Holding => {}
             M::Servoing if self.laws.active == law => return (true, RejectReason::None),
@@ -457,13 +478,13 @@ impl Controller {
         }
         // The network reads both wrists' wrenches: a sensor that has not delivered a sample
         // yet would feed it zeros.
-        if law == ServoLaw::Cnn && !self.ft_alive.iter().all(|a| *a) {
+        if law == ServoLaw::Cnn && !self.ft_alive[self.arms()].iter().all(|a| *a) {
             return (false, RejectReason::NotReady);
         }
         let zero = ipc_types::Pose::default();
         let mut goals = self.reference;
         if matches!(law, ServoLaw::Pbvs | ServoLaw::Ibvs) {
-            for a in 0..NUM_ARMS {
+            for a in self.arms() {
                 let g = cmd.goal[a];
                 if !g.is_finite() {
                     return (false, RejectReason::BadArgument);
@@ -482,8 +503,8 @@ impl Controller {
             ServoLaw::Cnn => {}
             ServoLaw::Pbvs => self.laws.pbvs.set_goals(goals),
             ServoLaw::Ibvs => {
-                let mut desired = [[0.0; 2]; NUM_ARMS];
-                for (a, d) in desired.iter_mut().enumerate() {
+                let mut desired = [[0.0; 2]; MAX_ARMS];
+                for (a, d) in desired.iter_mut().enumerate().take(self.p.arm_count) {
                     let g = goals[a];
                     match project_from_base(
                         &self.p.camera,
@@ -513,7 +534,8 @@ impl Controller {
 
     /// Applies a correction with latency compensation. Returns the safety bits it set.
     fn accept_correction(&mut self, c: &PoseCorrection) -> u32 {
-        if c.schema_version != SCHEMA_VERSION || c.valid == 0 {
+        // A correction estimates the DEFINET cell's arms: meaningless on another cell.
+        if c.schema_version != SCHEMA_VERSION || c.valid == 0 || self.p.arm_count != CNN_ARMS {
             return 0;
         }
         // Older or repeated images are dropped by their capture stamp, not by `seq`: a
@@ -534,7 +556,7 @@ impl Controller {
             self.corrections_rejected += 1;
             return safety::STALE_CORRECTION;
         }
-        let mut at_image = [[0.0; POSE_DIM]; NUM_ARMS];
+        let mut at_image = [[0.0; POSE_DIM]; MAX_ARMS];
         for (a, slot) in at_image.iter_mut().enumerate() {
             match self.history[a].at(c.image_stamp_ns, self.p.period_ns) {
                 Ok(p) => *slot = p,
@@ -554,7 +576,14 @@ impl Controller {
         }
         self.correction_image_ns = Some(c.image_stamp_ns);
         self.correction_seq = c.seq;
+        self.applied = Some((c.image_stamp_ns, c.publish_stamp_ns));
         0
+    }
+
+    /// The correction the last step applied, if it applied one: `(image capture stamp,
+    /// publication stamp)`, ns (for the frame-to-correction latency the runner records).
+    pub fn applied_correction(&self) -> Option<(u64, u64)> {
+        self.applied
     }
 
     fn input_fresh(&self) -> bool {
@@ -574,8 +603,10 @@ impl Controller {
         self.now_ns = now_ns;
         self.cycle += 1;
         let mut bits = 0u32;
+        let n = self.p.arm_count;
         self.out.reply = None;
-        for (f, arm) in self.drive_fault.iter_mut().zip(&inputs.arms) {
+        self.applied = None;
+        for (f, arm) in self.drive_fault.iter_mut().zip(&inputs.arms).take(n) {
             *f = arm.joints.state == DriveState::Fault;
         }
         if let Some(cmd) = &inputs.command {
@@ -607,9 +638,9 @@ impl Controller {
         }
 
         // Feedback checks, kinematics, history.
-        let mut jac = [nalgebra::Matrix6::<f64>::zeros(); NUM_ARMS];
+        let mut jac = [nalgebra::Matrix6::<f64>::zeros(); MAX_ARMS];
         let mut all_ok = true;
-        for a in 0..NUM_ARMS {
+        for a in 0..n {
             let fb = &inputs.arms[a].joints;
             let finite = fb
                 .q_rad
@@ -654,8 +685,10 @@ impl Controller {
             self.corrections_received += 1;
             bits |= self.accept_correction(c);
         }
-        if let Some(f) = &inputs.features {
-            let finite = f.points_px.iter().flatten().all(|v| v.is_finite());
+        if let Some(f) = &inputs.features
+            && f.found[..n].iter().all(|v| *v)
+        {
+            let finite = f.points_px[..n].iter().flatten().all(|v| v.is_finite());
             if finite && f.stamp_ns <= now_ns {
                 self.feature_stamp_ns = Some(f.stamp_ns);
                 self.feature_px = f.points_px;
@@ -681,7 +714,7 @@ impl Controller {
         }
 
         // Law, DLS, safety, per arm.
-        for a in 0..NUM_ARMS {
+        for a in 0..n {
             let fb = inputs.arms[a].joints;
             let mut qd = [0.0; NUM_JOINTS];
             self.target[a] = self.pose[a];
@@ -699,8 +732,7 @@ impl Controller {
 
     fn update_drives(&mut self, inputs: &CycleInputs) {
         use ControllerMode as M;
-        let enabled = inputs
-            .arms
+        let enabled = inputs.arms[self.arms()]
             .iter()
             .all(|a| a.joints.state == DriveState::Enabled);
         if matches!(self.mode, M::Enabled | M::Servoing | M::Holding) {
@@ -904,7 +936,9 @@ impl Controller {
     }
 
     fn after_fault_and_shutdown(&mut self) {
-        let at_rest = self.limiter.iter().all(|l| l.at_rest(REST_EPS));
+        let at_rest = self.limiter[self.arms()]
+            .iter()
+            .all(|l| l.at_rest(REST_EPS));
         if self.mode == ControllerMode::Fault && !self.disabled_after_fault {
             let waited = self.now_ns.saturating_sub(self.fault_since_ns) >= FAULT_DISABLE_NS;
             if at_rest || waited {
@@ -925,14 +959,15 @@ impl Controller {
 
     fn publish(&mut self, inputs: &CycleInputs, bits: u32) {
         self.out.power = self.pending_power;
-        self.pending_power = [None; NUM_ARMS];
+        self.pending_power = [None; MAX_ARMS];
         self.out.shutdown_complete = self.shutdown_complete;
         let st = &mut self.out.state;
         st.schema_version = SCHEMA_VERSION;
         st.mode = self.mode as u8;
+        st.arm_count = self.p.arm_count as u8;
         st.seq = self.cycle;
         st.stamp_ns = self.now_ns;
-        for a in 0..NUM_ARMS {
+        for a in 0..self.p.arm_count {
             let i = &inputs.arms[a];
             let s = &mut st.arms[a];
             s.q_rad = i.joints.q_rad;

@@ -4,7 +4,7 @@
 
 use hal::cell::{Cell, CellError};
 use hal::{CellBus, DriveGroup, ForceTorqueSensor, PowerRequest};
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 
 use crate::controller::{ArmInputs, CycleOutputs};
 use crate::runner::CellIo;
@@ -25,9 +25,16 @@ pub struct HalCell<B: CellBus> {
 }
 
 impl<B: CellBus> HalCell<B> {
+    /// A cell of [`MAX_ARMS`] arms over `bus`.
     pub fn new(bus: B) -> Self {
+        Self::with_arms(bus, MAX_ARMS)
+    }
+
+    /// A cell of `arms` arms over `bus` (`hal::cell::Cell::with_arms`: a peer reporting
+    /// another count is refused).
+    pub fn with_arms(bus: B, arms: usize) -> Self {
         Self {
-            cell: Cell::new(bus),
+            cell: Cell::with_arms(bus, arms),
             exchange_errors: 0,
             view_errors: 0,
             streak_error: None,
@@ -36,18 +43,19 @@ impl<B: CellBus> HalCell<B> {
     }
 
     /// Subtracts these calibrated biases from the F/T readings from now on.
-    pub fn set_ft_bias(&mut self, bias: &[ipc_types::Wrench; NUM_ARMS]) {
+    pub fn set_ft_bias(&mut self, bias: &[ipc_types::Wrench; MAX_ARMS]) {
         for (mut v, b) in self.cell.arms().into_iter().zip(bias) {
             v.set_bias(*b);
         }
     }
 
-    /// Records the current F/T readings of both arms as their zero (start-up, arms unloaded).
+    /// Records the current F/T readings of every arm as their zero (start-up, arms unloaded).
     ///
     /// # Errors
     /// The view's error when no exchange has brought inputs yet.
     pub fn tare_all(&mut self) -> Result<(), hal::cell::ViewError> {
-        for mut v in self.cell.arms() {
+        let n = self.cell.arm_count();
+        for mut v in self.cell.arms().into_iter().take(n) {
             v.tare()?;
         }
         Ok(())
@@ -55,7 +63,7 @@ impl<B: CellBus> HalCell<B> {
 }
 
 impl<B: CellBus> CellIo for HalCell<B> {
-    fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; NUM_ARMS]) -> bool {
+    fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; MAX_ARMS]) -> bool {
         let result = self.cell.exchange(now_ns);
         let ok = result.is_ok();
         if let Err(e) = result {
@@ -133,7 +141,7 @@ mod tests {
             Err(Timeout),
         ];
         let mut cell = HalCell::new(Scripted(script.into_iter()));
-        let mut arms = [ArmInputs::default(); NUM_ARMS];
+        let mut arms = [ArmInputs::default(); MAX_ARMS];
         let oks: Vec<bool> = (0..6).map(|t| cell.exchange(t, &mut arms)).collect();
         assert_eq!(oks, [true, false, false, true, false, false]);
         assert_eq!(cell.exchange_errors, 4);

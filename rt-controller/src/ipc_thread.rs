@@ -259,7 +259,7 @@ impl MessageIo for ThreadedIpc {
             inputs.correction = Some(c);
         }
         if let Some(f) = self.features.read() {
-            inputs.features = FeatureObservation::from_message(&f);
+            inputs.features = Some(FeatureObservation::from_message(&f));
         }
         if let Some((token, cmd)) = self.commands.read() {
             inputs.command = Some(cmd);

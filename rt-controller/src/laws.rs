@@ -15,7 +15,7 @@
 //!   `r* = r + J_img^+ * (Kp / k) * (s* - s)` tracked with gain `k = max(Kp)`, which is the
 //!   same velocity.
 
-use ipc_types::{NUM_ARMS, POSE_DIM};
+use ipc_types::{MAX_ARMS, POSE_DIM};
 use nalgebra::{Isometry3, Matrix2, Matrix2x6, Point3, Vector2, Vector3, Vector6};
 
 use crate::config::{CameraParams, CnnTarget, Params, PbvsStageParams};
@@ -79,14 +79,14 @@ pub trait Law {
 pub struct CnnLaw {
     lambda: f64,
     mode: CnnTarget,
-    targets: [Option<PoseVec>; NUM_ARMS],
+    targets: [Option<PoseVec>; MAX_ARMS],
     /// [`CnnTarget::Mean`]: per arm, the first estimate, the sum of every estimate's offset from
     /// it (angles wrapped, so that a mean near +-pi stays right) and their count.
-    first: [Option<PoseVec>; NUM_ARMS],
-    offset_sum: [PoseVec; NUM_ARMS],
-    count: [u32; NUM_ARMS],
+    first: [Option<PoseVec>; MAX_ARMS],
+    offset_sum: [PoseVec; MAX_ARMS],
+    count: [u32; MAX_ARMS],
     /// Per arm: the newest estimate lay outside the task-space box and was clamped to it.
-    clamped: [bool; NUM_ARMS],
+    clamped: [bool; MAX_ARMS],
 }
 
 impl CnnLaw {
@@ -94,11 +94,11 @@ impl CnnLaw {
         Self {
             lambda,
             mode,
-            targets: [None; NUM_ARMS],
-            first: [None; NUM_ARMS],
-            offset_sum: [[0.0; POSE_DIM]; NUM_ARMS],
-            count: [0; NUM_ARMS],
-            clamped: [false; NUM_ARMS],
+            targets: [None; MAX_ARMS],
+            first: [None; MAX_ARMS],
+            offset_sum: [[0.0; POSE_DIM]; MAX_ARMS],
+            count: [0; MAX_ARMS],
+            clamped: [false; MAX_ARMS],
         }
     }
 
@@ -124,7 +124,7 @@ impl CnnLaw {
                 d[k] = delta[k];
             }
         }
-        if arm >= NUM_ARMS {
+        if arm >= MAX_ARMS {
             return;
         }
         let raw = coord_add(pose_at_image, &d);
@@ -184,9 +184,9 @@ impl Law for CnnLaw {
 pub struct PbvsLaw {
     stages: [PbvsStageParams; MAX_STAGES],
     num_stages: usize,
-    goal: [Option<PoseVec>; NUM_ARMS],
-    stage: [usize; NUM_ARMS],
-    settled: [bool; NUM_ARMS],
+    goal: [Option<PoseVec>; MAX_ARMS],
+    stage: [usize; MAX_ARMS],
+    settled: [bool; MAX_ARMS],
 }
 
 impl PbvsLaw {
@@ -194,17 +194,17 @@ impl PbvsLaw {
         Self {
             stages,
             num_stages: num_stages.clamp(1, MAX_STAGES),
-            goal: [None; NUM_ARMS],
-            stage: [0; NUM_ARMS],
-            settled: [false; NUM_ARMS],
+            goal: [None; MAX_ARMS],
+            stage: [0; MAX_ARMS],
+            settled: [false; MAX_ARMS],
         }
     }
 
     /// Sets the goal of both arms and restarts at stage 0.
-    pub fn set_goals(&mut self, goals: [PoseVec; NUM_ARMS]) {
+    pub fn set_goals(&mut self, goals: [PoseVec; MAX_ARMS]) {
         self.goal = goals.map(Some);
-        self.stage = [0; NUM_ARMS];
-        self.settled = [false; NUM_ARMS];
+        self.stage = [0; MAX_ARMS];
+        self.settled = [false; MAX_ARMS];
     }
 
     /// The stage `arm` is in.
@@ -229,8 +229,8 @@ impl PbvsLaw {
 
 impl Law for PbvsLaw {
     fn reset(&mut self) {
-        self.stage = [0; NUM_ARMS];
-        self.settled = [false; NUM_ARMS];
+        self.stage = [0; MAX_ARMS];
+        self.settled = [false; MAX_ARMS];
     }
 
     fn update(&mut self, arm: usize, view: &ArmView) -> LawOutput {
@@ -241,7 +241,7 @@ impl Law for PbvsLaw {
                 settled: true,
             };
         };
-        let arm = arm.min(NUM_ARMS - 1);
+        let arm = arm.min(MAX_ARMS - 1);
         // Advance through every stage already within tolerance (bounded by MAX_STAGES).
         for _ in 0..MAX_STAGES {
             let s = self.stage[arm];
@@ -331,7 +331,7 @@ pub struct IbvsLaw {
     camera: CameraParams,
     kp: [f64; 2],
     tolerance_px: f64,
-    desired_px: [Option<[f64; 2]>; NUM_ARMS],
+    desired_px: [Option<[f64; 2]>; MAX_ARMS],
 }
 
 impl IbvsLaw {
@@ -340,12 +340,12 @@ impl IbvsLaw {
             camera,
             kp,
             tolerance_px,
-            desired_px: [None; NUM_ARMS],
+            desired_px: [None; MAX_ARMS],
         }
     }
 
     /// Sets the desired feature `s*` of each arm, px.
-    pub fn set_desired(&mut self, desired_px: [[f64; 2]; NUM_ARMS]) {
+    pub fn set_desired(&mut self, desired_px: [[f64; 2]; MAX_ARMS]) {
         self.desired_px = desired_px.map(Some);
     }
 

@@ -11,7 +11,6 @@
 //! - [`laws`]: CNN (paper eq. 2), PBVS (seed 002) and IBVS (seed 003) behind one trait.
 //! - [`safety`]: the joint-space safety stages and the fault log.
 //! - [`controller`]: the pure step `Controller::step` and the state machine.
-//! - [`timing`]: fixed-bound latency histograms.
 //! - [`runner`]: the fixed-rate loop, clocks, real-time setup and the exit summary.
 //! - [`ipc`]: the iceoryx2 endpoint.
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
@@ -30,7 +29,6 @@ pub mod kinematics;
 pub mod laws;
 pub mod runner;
 pub mod safety;
-pub mod timing;
 
 #[cfg(test)]
 mod testkit;

@@ -38,6 +38,12 @@ struct Args {
     /// iceoryx2 prefix of the process group (tests give each test its own).
     #[arg(long)]
     prefix: Option<String>,
+    /// Run the loop's timing alone instead of the controller: the configuration's rate and
+    /// real-time settings, the same clock and deadlines, an empty cycle; no IPC, no cell. Its
+    /// summary (`--json`) is the machine's wake-up latency the controller's compares with
+    /// (`vservo bench loop`).
+    #[arg(long)]
+    probe: bool,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -50,6 +56,9 @@ fn main() -> anyhow::Result<()> {
     // Everything is checked before any port opens or any drive is enabled.
     let config = Config::load(&args.config)?;
     let period_ns = config.params().period_ns;
+    if args.probe {
+        return probe(&args, &config);
+    }
     // The F/T sensors' CAN interface opens first: on a machine without it, nothing else starts.
     let can = can::open(&args, &config)?;
     let stop = ipc_types::node::install_stop_handlers();
@@ -98,7 +107,8 @@ fn main() -> anyhow::Result<()> {
                 .ethercat
                 .as_ref()
                 .context("hal.ethercat is required with backend = \"ethercat\"")?;
-            let bus = ethercat::open(e, config.hal.can_ft.is_some()).with_context(|| {
+            let arms = config.params().arm_count;
+            let bus = ethercat::open(e, arms, config.hal.can_ft.is_some()).with_context(|| {
                 format!(
                     "rt-controller: {}: bringing the EtherCAT segment on {:?} to OP",
                     args.config.display(),
@@ -192,7 +202,7 @@ fn run<B: CellBus>(
         status_every: (config.rate_hz / 50).max(1) as u64,
         ..RunLimits::default()
     };
-    let mut cell = HalCell::new(bus);
+    let mut cell = HalCell::with_arms(bus, params.arm_count);
     cell.set_ft_bias(&params.ft_bias);
     let mut runner = Runner::new(Controller::new(params), MonotonicClock, cell, ipc, NoHook);
     runner.run(&limits, stop);
@@ -216,6 +226,43 @@ fn run<B: CellBus>(
     Ok(())
 }
 
+/// `--probe`: the loop's pacing with an empty cycle, under the configuration's real-time
+/// settings, until `--duration` or a signal.
+fn probe(args: &Args, config: &Config) -> anyhow::Result<()> {
+    let stop = ipc_types::node::install_stop_handlers();
+    eprintln!(
+        "rt-controller: timing probe at {} Hz ({})",
+        config.rate_hz,
+        args.config.display()
+    );
+    let rt = runner::apply_rt(&config.rt);
+    for line in rt.applied.iter().chain(&rt.not_applied) {
+        eprintln!("rt-controller: real-time: {line}");
+    }
+    runner::prefault_stack();
+    let limits = RunLimits {
+        max_duration_ns: args.duration.map_or(u64::MAX, |d| (d * 1e9) as u64),
+        ..RunLimits::default()
+    };
+    let stats = runner::probe(
+        &mut MonotonicClock,
+        config.params().period_ns,
+        &limits,
+        stop,
+    );
+    let summary = runner::ProbeSummary::from(&stats);
+    let w = &summary.wake_latency_us;
+    eprintln!(
+        "rt-controller: probe: cycles {}, overruns {}\nwake-up latency: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+        summary.cycles, summary.overruns, w.p50, w.p99, w.p999, w.max
+    );
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
 /// The EtherCAT backend from its configuration.
 #[cfg(feature = "ethercat")]
 mod ethercat {
@@ -232,12 +279,17 @@ mod ethercat {
     }
 
     /// With `ft_on_can` the sensors are not on the line (`[hal.can_ft]` reads them).
-    pub fn open(e: &EthercatBackend, ft_on_can: bool) -> Result<EthercatBus, EthercatError> {
+    pub fn open(
+        e: &EthercatBackend,
+        arms: usize,
+        ft_on_can: bool,
+    ) -> Result<EthercatBus, EthercatError> {
         EthercatBus::open(MasterConfig {
             interface: e.interface.clone(),
             layout: Layout {
-                drive_positions: e.drive_positions(),
-                ft_positions: (!ft_on_can).then(|| e.ft_positions()),
+                arms,
+                drive_positions: e.drive_positions(arms),
+                ft_positions: (!ft_on_can).then(|| e.ft_positions(arms)),
                 drive_identity: identity(e.drive_identity, SlaveIdentity::SIM_DRIVE),
                 ft_identity: identity(e.ft_identity, SlaveIdentity::SIM_FT),
             },
@@ -270,7 +322,7 @@ mod can {
         let Some(e) = &config.hal.can_ft else {
             return Ok(None);
         };
-        let cfg = e.can_ft_config();
+        let cfg = e.can_ft_config(config.params().arm_count);
         let socket = hal::can::socket::SocketCan::open(&e.interface, &cfg.reply_ids())
             .with_context(|| {
                 format!(
@@ -279,8 +331,9 @@ mod can {
                 )
             })?;
         eprintln!(
-            "rt-controller: F/T sensors on CAN {:?}, base ids {:#05x} and {:#05x}",
-            e.interface, cfg.base_ids[0], cfg.base_ids[1]
+            "rt-controller: F/T sensors on CAN {:?}, base ids {:#05x?}",
+            e.interface,
+            cfg.bases()
         );
         Ok(Some((socket, cfg)))
     }

@@ -13,13 +13,13 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ipc_types::{CommandReply, ControllerStatus, LatencySummary, NUM_ARMS, OperatorCommand};
+use ipc_types::{CommandReply, ControllerStatus, LatencySummary, MAX_ARMS, OperatorCommand};
 use serde::Serialize;
 
 use crate::config::RtConfig;
 use crate::controller::{ArmInputs, Controller, CycleInputs, CycleOutputs};
 use crate::safety::fault_name;
-use crate::timing::Histogram;
+use ipc_types::histogram::Histogram;
 
 /// A monotonic clock the loop sleeps on.
 pub trait Clock {
@@ -108,7 +108,7 @@ impl Clock for SimClock {
 pub trait CellIo {
     /// Writes the outputs staged by the last [`CellIo::write`] and reads the newest feedback.
     /// Returns false when the exchange failed (then `arms` keeps the last good feedback).
-    fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; NUM_ARMS]) -> bool;
+    fn exchange(&mut self, now_ns: u64, arms: &mut [ArmInputs; MAX_ARMS]) -> bool;
     /// Stages this cycle's commands and power requests.
     fn write(&mut self, out: &CycleOutputs);
 }
@@ -166,6 +166,10 @@ pub struct LoopStats {
     pub consecutive_overruns: u32,
     pub wake_latency: Histogram,
     pub compute: Histogram,
+    /// Per applied correction: its image's capture to the cycle that applied it.
+    pub correction_latency: Histogram,
+    /// Per applied correction: its publication to the cycle that applied it.
+    pub correction_pickup: Histogram,
 }
 
 /// Hooks a run calls every cycle, with a look at the cell (the lockstep benchmark runs the
@@ -252,34 +256,12 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
     /// Runs until `limits`, `stop` or a completed shutdown. Nothing in here allocates.
     pub fn run(&mut self, limits: &RunLimits, stop: &AtomicBool) {
         let period = self.controller.params().period_ns;
-        let start = self.clock.now_ns();
-        let mut deadline = start + period;
+        let mut pace = Deadlines::start(&mut self.clock, period);
         let mut last_mode = u8::MAX;
-        let mut cycles_this_run = 0u64;
-        while cycles_this_run < limits.max_cycles
-            && deadline.saturating_sub(start) <= limits.max_duration_ns
-            && !stop.load(Ordering::Relaxed)
-        {
-            self.clock.sleep_until(deadline);
-            let woke = self.clock.now_ns();
-            self.stats
-                .wake_latency
-                .record(woke.saturating_sub(deadline));
+        while pace.more(limits, stop) {
+            let woke = pace.wait(&mut self.clock, &mut self.stats);
             self.step_once(woke, limits, &mut last_mode);
-            cycles_this_run += 1;
-            let end = self.clock.now_ns();
-            self.stats.compute.record(end.saturating_sub(woke));
-            // The next deadline has passed: count the deadlines missed and skip them.
-            let next = deadline + period;
-            if end > next {
-                let missed = (end - deadline) / period;
-                self.stats.overruns += missed;
-                self.stats.consecutive_overruns = self.stats.consecutive_overruns.saturating_add(1);
-                deadline += (missed + 1) * period;
-            } else {
-                self.stats.consecutive_overruns = 0;
-                deadline = next;
-            }
+            pace.done(&mut self.clock, &mut self.stats, woke);
             if self.controller.outputs().shutdown_complete {
                 break;
             }
@@ -301,7 +283,16 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
             .before_step(self.stats.cycles, now_ns, &self.cell, &mut self.inputs);
         let cycle = self.stats.cycles;
         self.stats.cycles += 1;
-        let out = self.controller.step(&self.inputs, now_ns);
+        self.controller.step(&self.inputs, now_ns);
+        if let Some((image_ns, published_ns)) = self.controller.applied_correction() {
+            self.stats
+                .correction_latency
+                .record(now_ns.saturating_sub(image_ns));
+            self.stats
+                .correction_pickup
+                .record(now_ns.saturating_sub(published_ns));
+        }
+        let out = self.controller.outputs();
         self.cell.write(out);
         if out.reply.is_some() {
             self.reply = out.reply;
@@ -324,6 +315,104 @@ impl<C: Clock, K: CellIo, M: MessageIo, H: CycleHook<K>> Runner<C, K, M, H> {
     /// The exit summary of the run so far.
     pub fn summary(&self) -> RunSummary {
         RunSummary::new(&self.stats, &self.controller)
+    }
+}
+
+/// The loop's pacing: absolute deadlines `start + k * period`, the wake-up latency against
+/// each, the compute time, and missed deadlines counted and skipped, never caught up. The
+/// controller's [`Runner::run`] and the timing [`probe`] share it, so that the two can be
+/// compared.
+#[derive(Debug, Clone, Copy)]
+pub struct Deadlines {
+    start: u64,
+    deadline: u64,
+    period: u64,
+    cycles: u64,
+}
+
+impl Deadlines {
+    /// The first deadline one `period_ns` from now.
+    pub fn start<C: Clock>(clock: &mut C, period_ns: u64) -> Self {
+        let start = clock.now_ns();
+        Self {
+            start,
+            deadline: start + period_ns,
+            period: period_ns,
+            cycles: 0,
+        }
+    }
+
+    /// Whether another cycle fits `limits` and no stop was asked for.
+    pub fn more(&self, limits: &RunLimits, stop: &AtomicBool) -> bool {
+        self.cycles < limits.max_cycles
+            && self.deadline.saturating_sub(self.start) <= limits.max_duration_ns
+            && !stop.load(Ordering::Relaxed)
+    }
+
+    /// Sleeps to the next deadline and records how late the wake-up was; returns its time.
+    pub fn wait<C: Clock>(&mut self, clock: &mut C, stats: &mut LoopStats) -> u64 {
+        clock.sleep_until(self.deadline);
+        let woke = clock.now_ns();
+        stats
+            .wake_latency
+            .record(woke.saturating_sub(self.deadline));
+        woke
+    }
+
+    /// Ends the cycle that woke at `woke`: records its compute time and moves to the next
+    /// deadline, skipping (and counting as overruns) those already past.
+    pub fn done<C: Clock>(&mut self, clock: &mut C, stats: &mut LoopStats, woke: u64) {
+        self.cycles += 1;
+        let end = clock.now_ns();
+        stats.compute.record(end.saturating_sub(woke));
+        let next = self.deadline + self.period;
+        if end > next {
+            let missed = (end - self.deadline) / self.period;
+            stats.overruns += missed;
+            stats.consecutive_overruns = stats.consecutive_overruns.saturating_add(1);
+            self.deadline += (missed + 1) * self.period;
+        } else {
+            stats.consecutive_overruns = 0;
+            self.deadline = next;
+        }
+    }
+}
+
+/// The loop's timing with nothing inside it: [`Deadlines`] at `period_ns` on `clock` until
+/// `limits` or `stop`, each cycle's body empty. Run in the controller's process with its
+/// real-time settings, it shows what the machine allows; the controller's own wake-ups beside
+/// it show what the loop's work and its neighbours cost. `stats.cycles` counts the cycles.
+pub fn probe<C: Clock>(
+    clock: &mut C,
+    period_ns: u64,
+    limits: &RunLimits,
+    stop: &AtomicBool,
+) -> LoopStats {
+    let mut stats = LoopStats::default();
+    let mut pace = Deadlines::start(clock, period_ns);
+    while pace.more(limits, stop) {
+        let woke = pace.wait(clock, &mut stats);
+        stats.cycles += 1;
+        pace.done(clock, &mut stats, woke);
+    }
+    stats
+}
+
+/// The exit summary of a [`probe`]: `{"cycles", "overruns", "wake_latency_us": {...}}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ProbeSummary {
+    pub cycles: u64,
+    pub overruns: u64,
+    pub wake_latency_us: LatencyUs,
+}
+
+impl From<&LoopStats> for ProbeSummary {
+    fn from(stats: &LoopStats) -> Self {
+        Self {
+            cycles: stats.cycles,
+            overruns: stats.overruns,
+            wake_latency_us: stats.wake_latency.summary().into(),
+        }
     }
 }
 
@@ -366,6 +455,11 @@ pub struct RunSummary {
     pub faults: Vec<FaultEntry>,
     pub wake_latency_us: LatencyUs,
     pub compute_us: LatencyUs,
+    /// Corrections applied, and per applied correction its image's capture to the applying
+    /// cycle and its publication to the applying cycle.
+    pub corrections_applied: u64,
+    pub correction_latency_us: LatencyUs,
+    pub correction_pickup_us: LatencyUs,
 }
 
 impl RunSummary {
@@ -389,6 +483,9 @@ impl RunSummary {
             faults,
             wake_latency_us: stats.wake_latency.summary().into(),
             compute_us: stats.compute.summary().into(),
+            corrections_applied: stats.correction_latency.count(),
+            correction_latency_us: stats.correction_latency.summary().into(),
+            correction_pickup_us: stats.correction_pickup.summary().into(),
         }
     }
 
@@ -408,6 +505,14 @@ impl RunSummary {
             l("wake-up latency", &self.wake_latency_us),
             l("compute", &self.compute_us)
         );
+        if self.corrections_applied > 0 {
+            out.push_str(&format!(
+                "{} corrections applied\n{}\n{}\n",
+                self.corrections_applied,
+                l("image capture to applied", &self.correction_latency_us),
+                l("publication to applied", &self.correction_pickup_us)
+            ));
+        }
         for f in &self.faults {
             out.push_str(&format!(
                 "fault at {} ns: {} (arm {:?}, joint {:?}, value {:?})\n",
@@ -511,4 +616,30 @@ pub fn prefault_stack() {
         unsafe { core::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
     }
     core::hint::black_box(&buf);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_probe_keeps_the_loops_deadlines_and_records_each_wake_up() {
+        let mut clock = SimClock {
+            now_ns: 5_000_000,
+            wake_delay_ns: 3_000,
+            ..SimClock::default()
+        };
+        let stop = AtomicBool::new(false);
+        let limits = RunLimits {
+            max_cycles: 100,
+            ..RunLimits::default()
+        };
+        let stats = probe(&mut clock, 1_000_000, &limits, &stop);
+        assert_eq!(stats.cycles, 100);
+        assert_eq!(stats.overruns, 0);
+        assert_eq!(stats.wake_latency.count(), 100);
+        assert_eq!(stats.wake_latency.max(), 3_000);
+        // Absolute deadlines: the 100th wake-up is 100 periods after the start, plus the delay.
+        assert_eq!(clock.now_ns, 5_000_000 + 100 * 1_000_000 + 3_000);
+    }
 }

@@ -8,7 +8,7 @@ use hal::kinematics::{ArmModel, IkOptions, reference};
 use hal::{CellBus, ErrorKind};
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{
-    CommandKind, NUM_ARMS, NUM_JOINTS, OperatorCommand, POSE_DIM, Pose, PoseCorrection,
+    CommandKind, MAX_ARMS, NUM_JOINTS, OperatorCommand, POSE_DIM, Pose, PoseCorrection,
     SCHEMA_VERSION, ServoLaw, Wrench,
 };
 
@@ -48,30 +48,30 @@ pub fn q_at(a: usize, offset: &PoseVec) -> [f64; NUM_JOINTS] {
 /// An exact plant: drives follow CiA 402, positions integrate the target velocity.
 #[derive(Debug)]
 pub struct PlantBus {
-    pub devices: [[Device; NUM_JOINTS]; NUM_ARMS],
-    pub q: [[f64; NUM_JOINTS]; NUM_ARMS],
-    pub qd: [[f64; NUM_JOINTS]; NUM_ARMS],
+    pub devices: [[Device; NUM_JOINTS]; MAX_ARMS],
+    pub q: [[f64; NUM_JOINTS]; MAX_ARMS],
+    pub qd: [[f64; NUM_JOINTS]; MAX_ARMS],
     pub period_ns: u64,
     pub t_ns: u64,
-    pub wrench: [Wrench; NUM_ARMS],
+    pub wrench: [Wrench; MAX_ARMS],
     pub counter: u32,
     /// Sensors whose sample counter moves (false: a sensor that never delivers a sample).
-    pub ft_live: [bool; NUM_ARMS],
+    pub ft_live: [bool; MAX_ARMS],
 }
 
 impl PlantBus {
-    pub fn new(q0: [[f64; NUM_JOINTS]; NUM_ARMS], period_ns: u64) -> Self {
+    pub fn new(q0: [[f64; NUM_JOINTS]; MAX_ARMS], period_ns: u64) -> Self {
         let mut d = Device::new();
         d.boot();
         Self {
-            devices: [[d; NUM_JOINTS]; NUM_ARMS],
+            devices: [[d; NUM_JOINTS]; MAX_ARMS],
             q: q0,
-            qd: [[0.0; NUM_JOINTS]; NUM_ARMS],
+            qd: [[0.0; NUM_JOINTS]; MAX_ARMS],
             period_ns,
             t_ns: 0,
-            wrench: [Wrench::default(); NUM_ARMS],
+            wrench: [Wrench::default(); MAX_ARMS],
             counter: 0,
-            ft_live: [true; NUM_ARMS],
+            ft_live: [true; MAX_ARMS],
         }
     }
 }
@@ -82,7 +82,7 @@ impl CellBus for PlantBus {
         let dt = self.period_ns as f64 * 1e-9;
         self.t_ns = o.stamp_ns;
         self.counter = self.counter.wrapping_add(1);
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             for j in 0..NUM_JOINTS {
                 let dev = &mut self.devices[a][j];
                 dev.apply(o.drives[a][j].controlword);
@@ -116,14 +116,14 @@ const TRUTH: usize = 256;
 /// `latency_ns` old. Fixed-size state: no allocation per cycle.
 #[derive(Debug, Clone)]
 pub struct PerfectCorrections {
-    pub goal: [PoseVec; NUM_ARMS],
+    pub goal: [PoseVec; MAX_ARMS],
     pub every: u64,
     pub latency_cycles: usize,
     pub enabled: bool,
     /// Replaces the delta of the next correction (NaN tests, out-of-box tests).
-    pub override_delta: Option<[[f64; POSE_DIM]; NUM_ARMS]>,
+    pub override_delta: Option<[[f64; POSE_DIM]; MAX_ARMS]>,
     pub start_after: u64,
-    truth: [[PoseVec; NUM_ARMS]; TRUTH],
+    truth: [[PoseVec; MAX_ARMS]; TRUTH],
     stamps: [u64; TRUTH],
     n: usize,
     seq: u64,
@@ -135,7 +135,7 @@ pub struct PerfectCorrections {
 }
 
 impl PerfectCorrections {
-    pub fn new(goal: [PoseVec; NUM_ARMS]) -> Self {
+    pub fn new(goal: [PoseVec; MAX_ARMS]) -> Self {
         Self {
             goal,
             every: 16,
@@ -143,7 +143,7 @@ impl PerfectCorrections {
             enabled: true,
             override_delta: None,
             start_after: 0,
-            truth: [[[0.0; POSE_DIM]; NUM_ARMS]; TRUTH],
+            truth: [[[0.0; POSE_DIM]; MAX_ARMS]; TRUTH],
             stamps: [0; TRUTH],
             n: 0,
             seq: 0,
@@ -158,7 +158,7 @@ impl<K> CycleHook<K> for PerfectCorrections {
     fn before_step(&mut self, cycle: u64, now_ns: u64, _cell: &K, inputs: &mut CycleInputs) {
         // The truth at this cycle's sample time is what the controller's feedback says.
         let slot = self.n % TRUTH;
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             self.truth[slot][a] = self.model.pose(&inputs.arms[a].joints.q_rad).to_array();
         }
         self.stamps[slot] = now_ns;
@@ -186,7 +186,7 @@ impl<K> CycleHook<K> for PerfectCorrections {
         c.valid = 1;
         c.image_stamp_ns = self.stamps[old];
         c.publish_stamp_ns = now_ns;
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             c.delta[a] = coord_delta(&self.truth[old][a], &self.goal[a]);
         }
         if let Some(d) = self.override_delta.take() {
@@ -200,15 +200,16 @@ impl<K> CycleHook<K> for PerfectCorrections {
 pub type TestRunner = Runner<SimClock, HalCell<PlantBus>, NoMessages, PerfectCorrections>;
 
 /// A runner with both arms at `reference + start[a]`, correcting toward `reference + goal[a]`.
-pub fn runner(p: Params, start: [PoseVec; NUM_ARMS], goal: [PoseVec; NUM_ARMS]) -> TestRunner {
+pub fn runner(p: Params, start: [PoseVec; MAX_ARMS], goal: [PoseVec; MAX_ARMS]) -> TestRunner {
     let q0 = [q_at(0, &start[0]), q_at(1, &start[1])];
     let bus = PlantBus::new(q0, p.period_ns);
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal[a]));
     let clock = SimClock::at(1_000_000_000);
+    let arms = p.arm_count;
     Runner::new(
         Controller::new(p),
         clock,
-        HalCell::new(bus),
+        HalCell::with_arms(bus, arms),
         NoMessages,
         PerfectCorrections::new(goals),
     )
@@ -235,7 +236,7 @@ pub fn run_cycles(r: &mut TestRunner, cycles: u64, mut each: impl FnMut(&TestRun
 }
 
 /// Arms the drives and starts `law`; runs until servoing (or holding for want of input).
-pub fn arm_and_servo(r: &mut TestRunner, law: ServoLaw, goal: Option<[Pose; NUM_ARMS]>) {
+pub fn arm_and_servo(r: &mut TestRunner, law: ServoLaw, goal: Option<[Pose; MAX_ARMS]>) {
     let reply = r.controller.handle_command(&command(CommandKind::Arm, law));
     assert_eq!(reply.accepted, 1, "arm refused: {reply:?}");
     run_cycles(r, 10, |_| {});

@@ -6,7 +6,7 @@ use core::f64::consts::PI;
 
 use hal::kinematics::reference;
 use ipc_types::{
-    CommandKind, ControllerMode, NUM_ARMS, Pose, RejectReason, ServoLaw, axis, fault, safety,
+    CommandKind, ControllerMode, MAX_ARMS, Pose, RejectReason, ServoLaw, axis, fault, safety,
 };
 
 use crate::config::Params;
@@ -30,7 +30,7 @@ struct Watch {
     max_ratio: f64,
     bits: u32,
     max_acc: f64,
-    prev: [[f64; 6]; NUM_ARMS],
+    prev: [[f64; 6]; MAX_ARMS],
     modes: Vec<u8>,
 }
 
@@ -40,7 +40,7 @@ impl Watch {
             max_ratio: 0.0,
             bits: 0,
             max_acc: 0.0,
-            prev: [[0.0; 6]; NUM_ARMS],
+            prev: [[0.0; 6]; MAX_ARMS],
             modes: Vec::new(),
         }
     }
@@ -52,7 +52,7 @@ impl Watch {
         if self.modes.last() != Some(&out.status.mode) {
             self.modes.push(out.status.mode);
         }
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             for j in 0..6 {
                 let v = out.qd_cmd[a][j];
                 assert!(v.is_finite(), "non-finite command {v}");
@@ -101,7 +101,7 @@ fn perfect_corrections_bring_both_arms_to_r_star_from_anywhere_in_the_task_space
         run_cycles(&mut r, 7_000, |r| w.see(r));
         w.assert_within_limits();
         assert_eq!(r.controller.mode(), ControllerMode::Servoing);
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             let (pos_mm, rot_deg) = pose_err(&r, a);
             assert!(pos_mm < 0.05, "start {i} arm {a}: {pos_mm} mm");
             assert!(rot_deg < 0.05, "start {i} arm {a}: {rot_deg} deg");
@@ -116,7 +116,7 @@ fn held_axes_are_regulated_back_to_the_reference() {
     let mut r = runner(default_params(), [start, start], [Z, Z]);
     arm_and_servo(&mut r, ServoLaw::Cnn, None);
     run_cycles(&mut r, 7_000, |_| {});
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         let d = coord_delta(&reference::POSES[a].to_array(), &r.controller.pose(a));
         assert!(d[2].abs() < 5e-5, "arm {a} z off by {} m", d[2]);
     }
@@ -146,7 +146,7 @@ fn latency_compensation_keeps_a_late_correction_from_overshooting() {
 
 /// Servoing toward 2 mm, 1 mm, 1 deg on perfect corrections for 0.5 s with `disabled` stages
 /// off, then the next correction's delta replaced by `bad`.
-fn servo_then_bad_correction(disabled: u32, bad: [[f64; 6]; NUM_ARMS]) -> (Watch, TestRunner) {
+fn servo_then_bad_correction(disabled: u32, bad: [[f64; 6]; MAX_ARMS]) -> (Watch, TestRunner) {
     let goal = mm_deg(2.0, 1.0, 1.0);
     let mut r = runner(default_params(), [Z, Z], [goal, goal]);
     r.controller.disabled_stages = disabled;
@@ -158,7 +158,7 @@ fn servo_then_bad_correction(disabled: u32, bad: [[f64; 6]; NUM_ARMS]) -> (Watch
 }
 
 fn nan_correction(disabled: u32) -> (Watch, TestRunner) {
-    let mut bad = [[0.0; 6]; NUM_ARMS];
+    let mut bad = [[0.0; 6]; MAX_ARMS];
     bad[0][0] = f64::NAN;
     bad[1][5] = f64::INFINITY;
     let (mut w, mut r) = servo_then_bad_correction(disabled, bad);
@@ -170,7 +170,7 @@ fn nan_correction(disabled: u32) -> (Watch, TestRunner) {
 #[test]
 fn safety_nan_correction_is_rejected() {
     let finite_targets = |r: &TestRunner| {
-        (0..NUM_ARMS).all(|a| {
+        (0..MAX_ARMS).all(|a| {
             r.controller
                 .laws()
                 .cnn
@@ -184,7 +184,7 @@ fn safety_nan_correction_is_rejected() {
     assert!(finite_targets(&r));
     run_cycles(&mut r, 6_500, |r| w.see(r));
     w.assert_within_limits();
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         assert!(
             pose_err(&r, a).0 < 0.05,
             "kept servoing on the good corrections"
@@ -213,7 +213,7 @@ fn outside_box(disabled: u32) -> TestRunner {
 #[test]
 fn safety_correction_outside_the_box_is_clamped() {
     let inside = |r: &TestRunner| {
-        (0..NUM_ARMS).all(|a| {
+        (0..MAX_ARMS).all(|a| {
             let d = coord_delta(&reference::POSES[a].to_array(), &r.controller.pose(a));
             d[0].abs() <= 0.005 + 1e-6
                 && d[1].abs() <= 0.005 + 1e-6
@@ -237,7 +237,7 @@ fn safety_correction_outside_the_box_is_clamped() {
 /// The mean target (shipped `gains.cnn_target`) after one correction 1 m and 90 deg away among
 /// perfect ones: the final pose error of arm 0, mm and deg.
 fn one_wild_correction(disabled: u32) -> (f64, f64) {
-    let wild = [[1.0, 0.0, 0.0, 0.0, 0.0, PI / 2.0]; NUM_ARMS];
+    let wild = [[1.0, 0.0, 0.0, 0.0, 0.0, PI / 2.0]; MAX_ARMS];
     let (mut w, mut r) = servo_then_bad_correction(disabled, wild);
     run_cycles(&mut r, 6_000, |r| w.see(r));
     w.assert_within_limits();
@@ -477,7 +477,7 @@ fn safety_stale_correction_halts_smoothly_and_fresh_resumes() {
     run_cycles(&mut r, 8_000, |r| w.see(r));
     w.assert_within_limits();
     assert_eq!(r.controller.mode(), ControllerMode::Servoing, "resumed");
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         assert!(pose_err(&r, a).0 < 0.05);
     }
     let (_, _, halted_off) = stale(safety::STALE_CORRECTION);
@@ -831,7 +831,7 @@ fn pbvs_stages_reach_the_goal_with_their_own_gains() {
         max_z > reference::POSES[0].pos_m[2] + 0.025,
         "went through the 30 mm pre-position"
     );
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         assert!(r.controller.laws().pbvs.settled(a));
         let d = coord_delta(&goal[a].to_array(), &r.controller.pose(a));
         let pos = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -850,8 +850,8 @@ fn ibvs_converges_on_a_point_feature() {
         [0, 1].map(|a| Pose::from_array(coord_add(&reference::POSES[a].to_array(), &goal_off)));
     // Features: the true flange origin projected through the configured camera.
     let feed = |r: &mut TestRunner| {
-        let mut pts = [[0.0; 2]; NUM_ARMS];
-        for a in 0..NUM_ARMS {
+        let mut pts = [[0.0; 2]; MAX_ARMS];
+        for a in 0..MAX_ARMS {
             let q = r.cell.cell.bus().q[a];
             let pos = r.controller.model(a).pose(&q).pos_m;
             pts[a] = crate::laws::project_from_base(
@@ -876,10 +876,10 @@ fn ibvs_converges_on_a_point_feature() {
         r.controller.laws().ibvs.desired(1).expect("set"),
     ];
     let mut w = Watch::new();
-    let mut last = [f64::INFINITY; NUM_ARMS];
+    let mut last = [f64::INFINITY; MAX_ARMS];
     for i in 0..8_000u64 {
         let pts = feed(&mut r);
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             let e =
                 ((pts[a][0] - desired[a][0]).powi(2) + (pts[a][1] - desired[a][1]).powi(2)).sqrt();
             if i > 100 {
@@ -894,11 +894,12 @@ fn ibvs_converges_on_a_point_feature() {
         r.hook.features = Some(crate::controller::FeatureObservation {
             stamp_ns: r.clock.now_ns,
             points_px: pts,
+            found: [true; MAX_ARMS],
         });
         run_cycles(&mut r, 1, |r| w.see(r));
     }
     w.assert_within_limits();
-    for a in 0..NUM_ARMS {
+    for a in 0..MAX_ARMS {
         assert!(last[a] < 0.06, "arm {a}: {} px", last[a]);
         let d = coord_delta(&goal[a].to_array(), &r.controller.pose(a));
         assert!(
@@ -967,4 +968,57 @@ fn the_exit_summary_has_the_contract_keys() {
     assert_eq!(v["faults"][0]["cause"], "force_limit");
     assert_eq!(v["faults"][0]["arm"], 1);
     assert!(r.summary().to_text().contains("force_limit"));
+}
+
+#[test]
+fn a_one_arm_cell_servos_arm_a_alone_and_refuses_the_cnn_law() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/sim-one-arm.toml"
+    ))
+    .expect("config/sim-one-arm.toml");
+    let p = crate::config::Config::parse(&text, "config/sim-one-arm.toml")
+        .expect("valid")
+        .params();
+    assert_eq!(p.arm_count, 1);
+    let mut r = runner(p, [Z, mm_deg(1.0, 1.0, 0.0)], [Z, Z]);
+    let q_b = r.cell.cell.bus().q[1];
+    // The CNN law is refused before anything else is looked at, in idle as when armed.
+    let refuses_cnn = |r: &mut TestRunner| {
+        let cnn = r
+            .controller
+            .handle_command(&command(CommandKind::Servo, ServoLaw::Cnn));
+        assert_eq!(
+            (cnn.accepted, cnn.reason),
+            (0, RejectReason::Unsupported as u32)
+        );
+    };
+    refuses_cnn(&mut r);
+    let goal = [
+        Pose::from_array(coord_add(
+            &reference::POSES[0].to_array(),
+            &mm_deg(3.0, -2.0, 1.0),
+        )),
+        Pose::default(),
+    ];
+    arm_and_servo(&mut r, ServoLaw::Pbvs, Some(goal));
+    refuses_cnn(&mut r);
+    let mut w = Watch::new();
+    run_cycles(&mut r, 12_000, |r| w.see(r));
+    w.assert_within_limits();
+    assert!(r.controller.laws().pbvs.settled(0), "PBVS did not settle");
+    let d = coord_delta(&goal[0].to_array(), &r.controller.pose(0));
+    assert!(
+        d[0].hypot(d[1]) < 0.03e-3 && d[5].abs() < 0.03f64.to_radians(),
+        "{d:?}"
+    );
+    // Arm B's slot: never commanded, never moved, nothing published for it.
+    let out = r.cell.cell.outputs();
+    assert_eq!(out.arm_count, 1);
+    assert!(out.drives[1].iter().all(|d| d.controlword == 0));
+    assert_eq!(r.cell.cell.bus().q[1], q_b);
+    let state = r.controller.outputs().state;
+    assert_eq!(state.arm_count, 1);
+    assert_eq!(state.arms[1], ipc_types::ArmState::default());
+    assert_eq!(r.controller.fault_bits(), 0);
 }

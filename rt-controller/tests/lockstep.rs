@@ -8,7 +8,7 @@ use hal::alloc_count::allocations_during;
 use hal::cell::ArmId;
 use hal::kinematics::{IkOptions, reference};
 use ipc_types::{
-    CommandKind, ControllerMode, NUM_ARMS, OperatorCommand, POSE_DIM, Pose, PoseCorrection,
+    CommandKind, ControllerMode, MAX_ARMS, OperatorCommand, POSE_DIM, Pose, PoseCorrection,
     ServoLaw,
 };
 use rt_controller::config::{Config, Params};
@@ -39,22 +39,22 @@ type Sim<C> = HalCell<LockstepCell<C>>;
 /// Perfect corrections from the world's ground truth: every `every` cycles, the true pose
 /// error `goal - r_true(t_image)` of an image `latency` cycles old. Fixed-size state.
 struct Oracle {
-    goal: [PoseVec; NUM_ARMS],
+    goal: [PoseVec; MAX_ARMS],
     every: u64,
     latency: usize,
-    ring: [[PoseVec; NUM_ARMS]; 64],
+    ring: [[PoseVec; MAX_ARMS]; 64],
     stamps: [u64; 64],
     n: usize,
     seq: u64,
 }
 
 impl Oracle {
-    fn new(goal: [PoseVec; NUM_ARMS]) -> Self {
+    fn new(goal: [PoseVec; MAX_ARMS]) -> Self {
         Self {
             goal,
             every: 16,
             latency: 30,
-            ring: [[[0.0; POSE_DIM]; NUM_ARMS]; 64],
+            ring: [[[0.0; POSE_DIM]; MAX_ARMS]; 64],
             stamps: [0; 64],
             n: 0,
             seq: 0,
@@ -80,7 +80,7 @@ impl<C: sim_hal::contact::ContactModel> CycleHook<Sim<C>> for Oracle {
         c.valid = 1;
         c.image_stamp_ns = self.stamps[old];
         c.publish_stamp_ns = now_ns;
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             c.delta[a] = coord_delta(&self.ring[old][a], &self.goal[a]);
         }
         inputs.correction = Some(c);
@@ -101,7 +101,7 @@ fn q_at(a: usize, offset: &PoseVec) -> [f64; 6] {
 
 fn world_at<C: sim_hal::contact::ContactModel>(
     p: &Params,
-    start: [PoseVec; NUM_ARMS],
+    start: [PoseVec; MAX_ARMS],
     build: impl Fn(WorldConfig) -> World<C>,
 ) -> LockstepCell<C> {
     let cfg = WorldConfig {
@@ -170,7 +170,7 @@ fn the_full_loop_body_allocates_nothing_over_100k_cycles() {
     let goal_off = [mm_deg(4.0, -4.0, 4.0), mm_deg(-4.0, 4.0, -4.0)];
     let cell = world_at(&p, start_off, |c| World::new(c).expect("world"));
     let mut bus = HalCell::new(cell);
-    let mut dummy = [rt_controller::controller::ArmInputs::default(); NUM_ARMS];
+    let mut dummy = [rt_controller::controller::ArmInputs::default(); MAX_ARMS];
     bus.exchange(0, &mut dummy);
     bus.tare_all().expect("inputs after one exchange");
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal_off[a]));
@@ -201,14 +201,14 @@ fn the_full_loop_body_allocates_nothing_over_100k_cycles() {
 }
 
 fn converge_case<C: sim_hal::contact::ContactModel>(
-    start_off: [PoseVec; NUM_ARMS],
-    goal_off: [PoseVec; NUM_ARMS],
+    start_off: [PoseVec; MAX_ARMS],
+    goal_off: [PoseVec; MAX_ARMS],
     build: impl Fn(WorldConfig) -> World<C>,
-) -> [(f64, f64); NUM_ARMS] {
+) -> [(f64, f64); MAX_ARMS] {
     let p = params();
     let cell = world_at(&p, start_off, build);
     let mut bus = HalCell::new(cell);
-    let mut dummy = [rt_controller::controller::ArmInputs::default(); NUM_ARMS];
+    let mut dummy = [rt_controller::controller::ArmInputs::default(); MAX_ARMS];
     bus.exchange(0, &mut dummy);
     bus.tare_all().expect("inputs");
     let goals = [0, 1].map(|a| coord_add(&reference::POSES[a].to_array(), &goal_off[a]));
@@ -224,7 +224,7 @@ fn converge_case<C: sim_hal::contact::ContactModel>(
     for _ in 0..7_000 {
         run_for(&mut r, 1);
         let out = r.controller.outputs();
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             for j in 0..6 {
                 worst_ratio = worst_ratio.max(out.qd_cmd[a][j].abs() / p.qd_max[j]);
             }

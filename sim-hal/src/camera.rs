@@ -295,26 +295,56 @@ impl Camera {
         (self.p.white_level * albedo * (self.p.ambient + lit * cos)) as f32
     }
 
-    /// Renders one frame of `cloth` with the pads at `pads` into `out` (row-major Mono8,
-    /// [`Camera::pixel_count`] bytes). `frame_index` seeds the sensor noise, so the same state
+    /// Renders one frame of `cloth` with the pads at `pads` (one per arm of the cell) into
+    /// `out` (row-major Mono8, [`Camera::pixel_count`] bytes). `frame_index` seeds the sensor noise, so the same state
     /// and index give the same bytes.
     ///
     /// # Panics
     /// If `out` is shorter than [`Camera::pixel_count`].
-    pub fn render(&mut self, cloth: &Cloth, pads: &[PadPose; 2], frame_index: u64, out: &mut [u8]) {
+    pub fn render(&mut self, cloth: &Cloth, pads: &[PadPose], frame_index: u64, out: &mut [u8]) {
+        // SAFETY: `MaybeUninit<u8>` has the layout of `u8`, and `render_uninit` only ever writes
+        // initialised bytes through the view, so `out` stays initialised.
+        let view = unsafe { &mut *(out as *mut [u8] as *mut [core::mem::MaybeUninit<u8>]) };
+        self.render_uninit(cloth, pads, frame_index, view);
+    }
+
+    /// [`Camera::render`] into memory not yet initialised (a loaned shared-memory sample, so
+    /// that the frame is written once, where its reader finds it). Writes every one of the first
+    /// [`Camera::pixel_count`] bytes of `out` and returns them, initialised.
+    ///
+    /// # Panics
+    /// If `out` is shorter than [`Camera::pixel_count`].
+    pub fn render_uninit<'a>(
+        &mut self,
+        cloth: &Cloth,
+        pads: &[PadPose],
+        frame_index: u64,
+        out: &'a mut [core::mem::MaybeUninit<u8>],
+    ) -> &'a mut [u8] {
         let n = self.pixel_count();
         assert!(
             out.len() >= n,
             "render: out has {} bytes, needs {n}",
             out.len()
         );
+        self.shade_frame(cloth, pads);
+        let out = &mut out[..n];
+        // `shade` has exactly `n` pixels: `finish` puts each index in 0..n once.
+        self.finish(frame_index, |i, v| {
+            out[i].write(v);
+        });
+        // SAFETY: `finish` wrote every one of the `n` bytes just above.
+        unsafe { &mut *(out as *mut [core::mem::MaybeUninit<u8>] as *mut [u8]) }
+    }
+
+    /// The noise-free shade of every pixel for this state.
+    fn shade_frame(&mut self, cloth: &Cloth, pads: &[PadPose]) {
         self.shade.copy_from_slice(&self.table_shade);
         self.depth.fill(f32::INFINITY);
         self.raster_cloth(cloth);
         for pad in pads {
             self.draw_pad(pad);
         }
-        self.finish(frame_index, &mut out[..n]);
     }
 
     fn raster_cloth(&mut self, cloth: &Cloth) {
@@ -471,20 +501,23 @@ impl Camera {
         )
     }
 
-    fn finish(&self, frame_index: u64, out: &mut [u8]) {
+    /// Each pixel's shade plus the sensor's noise, quantised to 8 bits, handed to `put` with its
+    /// index, in order: the frame is written once, wherever `put` puts it.
+    #[inline]
+    fn finish(&self, frame_index: u64, mut put: impl FnMut(usize, u8)) {
         let base = splitmix64(self.p.noise_seed ^ splitmix64(frame_index));
         // A triangular distribution of two uniforms has variance 1/6.
         let scale = (self.p.noise_std * 6.0_f64.sqrt()) as f32;
         let k = 1.0 / 65536.0;
         // One hash gives the two uniforms of two pixels.
-        for (i, (o, s)) in out.chunks_mut(2).zip(self.shade.chunks(2)).enumerate() {
+        for (i, s) in self.shade.chunks(2).enumerate() {
             let r = splitmix64(base.wrapping_add(i as u64));
-            for (j, (o, &s)) in o.iter_mut().zip(s).enumerate() {
+            for (j, &s) in s.iter().enumerate() {
                 let bits = r >> (32 * j);
                 let u1 = (bits & 0xFFFF) as f32 * k;
                 let u2 = ((bits >> 16) & 0xFFFF) as f32 * k;
                 // `as u8` saturates, and truncating g + 0.5 rounds: no libm round().
-                *o = (s + scale * (u1 + u2 - 1.0) + 0.5) as u8;
+                put(2 * i + j, (s + scale * (u1 + u2 - 1.0) + 0.5) as u8);
             }
         }
     }
@@ -495,7 +528,7 @@ impl Camera {
     ///
     /// # Panics
     /// If `out` is shorter than [`Camera::pixel_count`].
-    pub fn roi_mask(&self, pads: &[PadPose; 2], out: &mut [u8]) {
+    pub fn roi_mask(&self, pads: &[PadPose], out: &mut [u8]) {
         self.mask_base(out);
         for pad in pads {
             let (u, v, r) = self.pad_disc_px(pad);

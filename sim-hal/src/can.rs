@@ -19,7 +19,6 @@ use std::time::Duration;
 
 use hal::CellBus;
 use hal::can::{CanTransport, Frame, ati};
-use ipc_types::NUM_ARMS;
 use ipc_types::bus::{BusInputs, BusOutputs, FtInput};
 
 /// How a simulated sensor misbehaves.
@@ -163,8 +162,8 @@ impl MemoryCan {
         }
     }
 
-    /// The cell's two sensors on `base_ids` with the simulator's scaling.
-    pub fn cell(base_ids: [u16; NUM_ARMS]) -> Self {
+    /// The cell's sensors, one on each of `base_ids`, with the simulator's scaling.
+    pub fn cell(base_ids: &[u16]) -> Self {
         Self::new(
             base_ids
                 .iter()

@@ -1,5 +1,9 @@
-//! The simulated cell: two arms of six [`SimDrive`]s each, an F/T sensor per flange, and the
-//! fabric, stepped exactly one control period at a time.
+//! The simulated cell: one or two arms ([`WorldConfig::arms`]) of six [`SimDrive`]s each, an
+//! F/T sensor per flange, and the fabric, stepped exactly one control period at a time.
+//!
+//! A one-arm world is arm A alone: arm B's slot has no drives that move, no pad on the
+//! fabric, no sensor reading and no image; its inputs stay zero and the bus inputs say one
+//! arm. Outputs that name another arm count are not applied (counted as refused).
 //!
 //! # One step
 //! [`World::step`] takes the controller's outputs of this cycle (or `None` when none arrived;
@@ -34,7 +38,7 @@ use crate::{PAD_CONTACT_M, PAD_THICKNESS_M, base_in_cell};
 use hal::cell::ArmId;
 use hal::kinematics::{self, ArmModel, IkError, IkOptions, JointLimits, Joints, reference};
 use ipc_types::bus::{BusInputs, BusOutputs};
-use ipc_types::{NUM_ARMS, NUM_JOINTS, POSE_DIM, Pose, SCHEMA_VERSION};
+use ipc_types::{MAX_ARMS, NUM_JOINTS, POSE_DIM, Pose, SCHEMA_VERSION};
 use nalgebra::{Isometry3, Vector3};
 
 /// Configuration of a [`World`].
@@ -54,9 +58,11 @@ pub struct WorldConfig {
     pub ft: FtParams,
     /// Camera frame rate, frames per second of simulated time.
     pub camera_fps: u32,
-    /// Initial joint positions (A, B); `None` puts both arms at their reference poses
-    /// (pads down on the flat cloth).
-    pub initial_q_rad: Option<[Joints; NUM_ARMS]>,
+    /// Arms of the cell, 1..=[`MAX_ARMS`]: arm A, then arm B.
+    pub arms: usize,
+    /// Initial joint positions (A, B); `None` puts every arm at its reference pose (pads
+    /// down on the flat cloth). The rows of arms the cell does not have are not read.
+    pub initial_q_rad: Option<[Joints; MAX_ARMS]>,
     /// Simulated time at construction, ns: every stamp the world produces (bus inputs,
     /// camera ticks) is `start_time_ns + elapsed`. 0 in lockstep; a real-time world process
     /// sets it to its `CLOCK_MONOTONIC` reading at start, so that its stamps share the
@@ -66,7 +72,7 @@ pub struct WorldConfig {
 
 impl Default for WorldConfig {
     /// 1 kHz control, seed 0, 100 ms watchdog, 10 ms drive lag, 2^20 counts per revolution,
-    /// 60 fps camera, arms at the reference poses.
+    /// 60 fps camera, two arms at the reference poses.
     fn default() -> Self {
         Self {
             period_ns: 1_000_000,
@@ -76,6 +82,7 @@ impl Default for WorldConfig {
             counts_per_rev: 1 << 20,
             ft: FtParams::default(),
             camera_fps: 60,
+            arms: MAX_ARMS,
             initial_q_rad: None,
             start_time_ns: 0,
         }
@@ -115,21 +122,23 @@ pub struct World<C: ContactModel = Cloth> {
     cfg: WorldConfig,
     dt_s: f64,
     model: ArmModel,
-    base_in_cell: [Isometry3<f64>; NUM_ARMS],
-    reference_q: [Joints; NUM_ARMS],
-    drives: [[SimDrive; NUM_JOINTS]; NUM_ARMS],
-    ft: [SimFtSensor; NUM_ARMS],
+    base_in_cell: [Isometry3<f64>; MAX_ARMS],
+    reference_q: [Joints; MAX_ARMS],
+    drives: [[SimDrive; NUM_JOINTS]; MAX_ARMS],
+    ft: [SimFtSensor; MAX_ARMS],
     contact: C,
-    pads: [PadPose; NUM_ARMS],
+    pads: [PadPose; MAX_ARMS],
     /// Flange frames from the true joints, refreshed whenever the joints change.
-    flange_base: [Isometry3<f64>; NUM_ARMS],
-    flange_cell: [Isometry3<f64>; NUM_ARMS],
-    true_wrench: [[f64; 6]; NUM_ARMS],
-    external_force_cell: [[f64; 3]; NUM_ARMS],
+    flange_base: [Isometry3<f64>; MAX_ARMS],
+    flange_cell: [Isometry3<f64>; MAX_ARMS],
+    true_wrench: [[f64; 6]; MAX_ARMS],
+    external_force_cell: [[f64; 3]; MAX_ARMS],
     /// Simulated time since construction, ns.
     elapsed_ns: u64,
     cycle: u64,
     last_seq: Option<u64>,
+    /// Outputs not applied because they named another arm count.
+    refused_outputs: u64,
     camera_next: u64,
 }
 
@@ -179,9 +188,12 @@ impl<C: ContactModel> World<C> {
         if cfg.counts_per_rev == 0 {
             return Err(bad("counts_per_rev", 0.0, ">= 1"));
         }
+        if !(1..=MAX_ARMS).contains(&cfg.arms) {
+            return Err(bad("arms", cfg.arms as f64, "1..=2 (ipc_types::MAX_ARMS)"));
+        }
         let model = ArmModel::vs068();
         let limits = *model.limits();
-        let mut reference_q = [[0.0; NUM_JOINTS]; NUM_ARMS];
+        let mut reference_q = [[0.0; NUM_JOINTS]; MAX_ARMS];
         for arm in ArmId::ALL {
             let pose = reference::POSES[arm.index()];
             reference_q[arm.index()] = model
@@ -189,7 +201,7 @@ impl<C: ContactModel> World<C> {
                 .map_err(|source| WorldError::Reference { arm, source })?;
         }
         let initial = cfg.initial_q_rad.unwrap_or(reference_q);
-        for q in &initial {
+        for q in &initial[..cfg.arms] {
             if let Some(j) = (0..NUM_JOINTS)
                 .find(|&j| !(q[j] >= limits.pos_min_rad[j] && q[j] <= limits.pos_max_rad[j]))
             {
@@ -212,14 +224,15 @@ impl<C: ContactModel> World<C> {
             drives,
             ft,
             contact,
-            pads: [PadPose::lifted_at([0.0; 2], 0.0, 1.0); NUM_ARMS],
-            flange_base: [Isometry3::identity(); NUM_ARMS],
-            flange_cell: [Isometry3::identity(); NUM_ARMS],
-            true_wrench: [[0.0; 6]; NUM_ARMS],
-            external_force_cell: [[0.0; 3]; NUM_ARMS],
+            pads: [PadPose::lifted_at([0.0; 2], 0.0, 1.0); MAX_ARMS],
+            flange_base: [Isometry3::identity(); MAX_ARMS],
+            flange_cell: [Isometry3::identity(); MAX_ARMS],
+            true_wrench: [[0.0; 6]; MAX_ARMS],
+            external_force_cell: [[0.0; 3]; MAX_ARMS],
             elapsed_ns: 0,
             cycle: 0,
             last_seq: None,
+            refused_outputs: 0,
             camera_next: 0,
             cfg,
         };
@@ -229,18 +242,24 @@ impl<C: ContactModel> World<C> {
 
     /// Advances one control period with this cycle's `outputs` (`None`: none arrived).
     pub fn step(&mut self, outputs: Option<&BusOutputs>) {
-        let fresh = outputs.filter(|o| self.last_seq != Some(o.seq));
+        let mut fresh = outputs.filter(|o| self.last_seq != Some(o.seq));
         if let Some(o) = fresh {
-            self.last_seq = Some(o.seq);
+            if usize::from(o.arm_count) == self.cfg.arms {
+                self.last_seq = Some(o.seq);
+            } else {
+                self.refused_outputs += 1;
+                fresh = None;
+            }
         }
-        for (a, drives) in self.drives.iter_mut().enumerate() {
+        let n = self.cfg.arms;
+        for (a, drives) in self.drives.iter_mut().enumerate().take(n) {
             for (j, d) in drives.iter_mut().enumerate() {
                 d.step(fresh.map(|o| &o.drives[a][j]), self.dt_s);
             }
         }
         self.update_pads();
         self.contact.step(self.dt_s, &self.pads);
-        for a in 0..NUM_ARMS {
+        for a in 0..n {
             let flange = self.flange_cell[a];
             let f_cell = Vector3::from(self.contact.pad_force_cell(a))
                 + Vector3::from(self.external_force_cell[a]);
@@ -259,9 +278,10 @@ impl<C: ContactModel> World<C> {
     /// Fills `inputs` with what the cell's devices report after the last step.
     pub fn sample(&self, inputs: &mut BusInputs) {
         inputs.schema_version = SCHEMA_VERSION;
+        inputs.arm_count = self.cfg.arms as u8;
         inputs.applied_seq = self.last_seq.unwrap_or(0);
         inputs.stamp_ns = self.time_ns();
-        for a in 0..NUM_ARMS {
+        for a in 0..self.cfg.arms {
             for j in 0..NUM_JOINTS {
                 inputs.drives[a][j] = self.drives[a][j].input();
             }
@@ -272,6 +292,11 @@ impl<C: ContactModel> World<C> {
     fn update_pads(&mut self) {
         for arm in ArmId::ALL {
             let a = arm.index();
+            if a >= self.cfg.arms {
+                // No arm here: its pad hangs far above the cloth and never touches it.
+                self.pads[a] = PadPose::lifted_at([0.0; 2], 0.0, 1.0);
+                continue;
+            }
             self.flange_base[a] = self.model.fk(&self.true_q(arm));
             self.flange_cell[a] = self.base_in_cell[a] * self.flange_base[a];
             let flange = self.flange_cell[a];
@@ -319,6 +344,21 @@ impl<C: ContactModel> World<C> {
     /// Steps taken.
     pub fn cycle(&self) -> u64 {
         self.cycle
+    }
+
+    /// Arms of the cell (arm A first).
+    pub fn arm_count(&self) -> usize {
+        self.cfg.arms
+    }
+
+    /// The arms of the cell, A first.
+    pub fn arms(&self) -> &'static [ArmId] {
+        &ArmId::ALL[..self.cfg.arms]
+    }
+
+    /// Outputs not applied because they named another arm count than the world's.
+    pub fn refused_outputs(&self) -> u64 {
+        self.refused_outputs
     }
 
     /// The configuration.
@@ -382,9 +422,9 @@ impl<C: ContactModel> World<C> {
         kinematics::pose_delta(&self.flange_pose_base(arm), target)
     }
 
-    /// The pads as the fabric saw them in the last step (A, B).
-    pub fn pads(&self) -> &[PadPose; NUM_ARMS] {
-        &self.pads
+    /// The pads of the cell's arms as the fabric saw them in the last step (A, then B).
+    pub fn pads(&self) -> &[PadPose] {
+        &self.pads[..self.cfg.arms]
     }
 
     /// True wrench on `arm`'s tool in its sensor frame, before bias and noise.

@@ -195,3 +195,29 @@ fn camera_checker_shifts_over_a_wrinkle() {
         "the pattern barely changed: {changed} vs noise {noise}"
     );
 }
+
+/// FNV-1a of `bytes`.
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+#[test]
+fn rendering_into_uninitialised_memory_gives_the_same_frame_bit_for_bit() {
+    let (cloth, p) = cloth_squeezed(2, 0.004);
+    let mut cam = Camera::new(CameraParams::default()).expect("params");
+    let mut img = vec![0u8; cam.pixel_count()];
+    cam.render(&cloth, &p, 17, &mut img);
+    // The frame of this state and index as the renderer drew it before it could write into a
+    // loaned sample (the digest of 7ea1cb6's `render`): the change moved no pixel.
+    assert_eq!(fnv(&img), 0x1fc8_d1d8_714a_5ef1);
+    let mut raw = vec![std::mem::MaybeUninit::<u8>::uninit(); cam.pixel_count() + 3];
+    let written = cam.render_uninit(&cloth, &p, 17, &mut raw);
+    assert_eq!(written.len(), cam.pixel_count());
+    assert!(written == img.as_slice());
+    // One pad: the other pad's disc is not drawn.
+    let mut one = vec![0u8; cam.pixel_count()];
+    cam.render(&cloth, &p[..1], 17, &mut one);
+    assert!(one != img);
+}

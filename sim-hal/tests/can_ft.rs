@@ -7,27 +7,28 @@ use std::time::Duration;
 use hal::CellBus;
 use hal::can::{CanFt, CanFtConfig, CanFtError, Frame, ati};
 use hal::cell::{ArmId, Cell};
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 use ipc_types::bus::{BusInputs, BusOutputs};
 use sim_hal::can::{MemoryCan, NodeFault, SensorsOnCan};
 use sim_hal::contact::SpringContact;
 use sim_hal::lockstep::LockstepCell;
 use sim_hal::world::{World, WorldConfig};
 
-const BASE: [u16; NUM_ARMS] = [0x100, 0x110];
+const BASE: [u16; MAX_ARMS] = [0x100, 0x110];
 
 type Chain = CanFt<SensorsOnCan<LockstepCell<SpringContact>>, MemoryCan>;
 
 fn config() -> CanFtConfig {
     CanFtConfig {
+        arms: 2,
         base_ids: BASE,
-        scaling: [ati::Scaling::SIM; NUM_ARMS],
+        scaling: [ati::Scaling::SIM; MAX_ARMS],
         receive_timeout: Duration::from_micros(500),
     }
 }
 
 fn chain() -> (Chain, MemoryCan) {
-    let can = MemoryCan::cell(BASE);
+    let can = MemoryCan::cell(&BASE);
     let world = World::with_spring_contact(WorldConfig::default()).expect("world");
     let inner = SensorsOnCan {
         bus: LockstepCell::new(world),
@@ -63,7 +64,7 @@ fn the_wrench_over_can_is_the_sensors_sample_of_the_cycle() {
     let mut last = inputs.ft[0].wrench;
     for seq in 1..=200u64 {
         exchange(&mut bus, seq, &mut inputs);
-        for a in 0..NUM_ARMS {
+        for a in 0..MAX_ARMS {
             // What the sensor held when the request reached it, to one count.
             let want = can.with_node(a, |n| *n.reading());
             let got = &inputs.ft[a].wrench;
@@ -230,4 +231,36 @@ fn the_sensors_bias_command_zeroes_what_they_read_now() {
         );
     }
     assert_eq!(can.sent(), 2 * 50 + 2, "the two bias requests went out");
+}
+
+#[test]
+fn a_one_arm_cell_polls_its_one_sensor_and_waits_for_no_other() {
+    let can = MemoryCan::cell(&BASE[..1]);
+    let world = World::with_spring_contact(WorldConfig {
+        arms: 1,
+        ..WorldConfig::default()
+    })
+    .expect("world");
+    let inner = SensorsOnCan {
+        bus: LockstepCell::new(world),
+        can: can.clone(),
+    };
+    let cfg = CanFtConfig {
+        arms: 1,
+        ..config()
+    };
+    let mut bus = CanFt::new(inner, can.clone(), cfg).expect("config");
+    let mut inputs = BusInputs::new(0, 0);
+    for seq in 1..=50u64 {
+        let mut out = BusOutputs::new(seq, seq * 1_000_000);
+        out.arm_count = 1;
+        bus.exchange(&out, &mut inputs).expect("exchange");
+    }
+    assert_eq!(inputs.arm_count, 1);
+    assert_eq!(inputs.ft[0].sample_counter, 50, "one sample a cycle");
+    assert_eq!(inputs.ft[1], Default::default(), "no arm B, no reading");
+    // One request per cycle, to the one sensor; every exchange complete.
+    assert_eq!(can.sent(), 50);
+    assert_eq!(bus.stats().complete, 50);
+    assert_eq!(bus.stats().failed, 0);
 }

@@ -46,9 +46,23 @@ impl SlaveSide {
     /// `segment` answering frames; with `can`, the world's F/T readings also go to the
     /// simulated CAN sensors every step.
     fn start_with(ns: &Arc<VethNetns>, segment: Segment, can: Option<MemoryCan>) -> Self {
+        Self::start_arms(ns, segment, can, ipc_types::MAX_ARMS)
+    }
+
+    /// As [`Self::start_with`], the world of `arms` arms.
+    fn start_arms(
+        ns: &Arc<VethNetns>,
+        segment: Segment,
+        can: Option<MemoryCan>,
+        arms: usize,
+    ) -> Self {
         let segment: SharedSegment = Arc::new(Mutex::new(segment));
         let world = Arc::new(Mutex::new(
-            World::with_spring_contact(WorldConfig::default()).expect("default world"),
+            World::with_spring_contact(WorldConfig {
+                arms,
+                ..WorldConfig::default()
+            })
+            .expect("world"),
         ));
         let stop = Arc::new(AtomicBool::new(false));
         let epoch = Instant::now();
@@ -378,7 +392,7 @@ fn drives_on_ethercat_and_the_sensors_on_can() {
     let Some(ns) = netns_or_skip("can") else {
         return;
     };
-    let can = MemoryCan::cell([0x100, 0x110]);
+    let can = MemoryCan::cell(&[0x100, 0x110]);
     let slaves = SlaveSide::start_with(
         &ns,
         Segment::drives_only(Scaling::default()),
@@ -391,6 +405,7 @@ fn drives_on_ethercat_and_the_sensors_on_can() {
         let bus = EthercatBus::open(cfg).expect("a line of 12 drives to OP");
         let wkc = bus.expected_wkc();
         let ft = CanFtConfig {
+            arms: 2,
             base_ids: [0x100, 0x110],
             scaling: [ati::Scaling::SIM; 2],
             receive_timeout: Duration::from_millis(50),
@@ -437,4 +452,54 @@ fn drives_on_ethercat_and_the_sensors_on_can() {
     });
     let msg = err.to_string();
     assert!(msg.contains("14") && msg.contains("12"), "{msg}");
+}
+
+#[test]
+fn a_one_arm_line_of_six_drives_and_a_sensor_reaches_op_and_a_two_arm_layout_is_refused() {
+    let Some(ns) = netns_or_skip("one") else {
+        return;
+    };
+    let slaves = SlaveSide::start_arms(&ns, Segment::cell_of(1, Scaling::default()), None, 1);
+    let (refused, wkc, arm_count, moved, counter_delta) = in_netns(&ns, || {
+        // The simulator's two-arm layout against the seven slaves: refused at start-up.
+        let refused = EthercatBus::open(master(MASTER_IF))
+            .map(|_| ())
+            .expect_err("a two-arm layout on a one-arm line")
+            .to_string();
+        let mut cfg = master(MASTER_IF);
+        cfg.layout = Layout::sim(1);
+        let bus = EthercatBus::open(cfg).expect("the one-arm line to OP");
+        let wkc = bus.expected_wkc();
+        let mut cell = Cell::with_arms(bus, 1);
+        cell.arm(ArmId::A)
+            .request_power(PowerRequest::Enable)
+            .expect("stage");
+        cycle(&mut cell, Duration::from_millis(300), |_| {});
+        assert_eq!(cell.arm(ArmId::A).group_state(), DriveState::Enabled);
+        let c0 = cell.arm(ArmId::A).reading().expect("ft").sample_counter;
+        let q0 = cell.arm(ArmId::A).feedback().expect("fb").q_rad[5];
+        let mut qd = [0.0; 6];
+        qd[5] = 0.2;
+        cycle(&mut cell, Duration::from_millis(300), |c| {
+            c.arm(ArmId::A).command_velocity(&qd).expect("stage");
+        });
+        let q1 = cell.arm(ArmId::A).feedback().expect("fb").q_rad[5];
+        let c1 = cell.arm(ArmId::A).reading().expect("ft").sample_counter;
+        (
+            refused,
+            wkc,
+            cell.inputs().arm_count,
+            q1 - q0,
+            c1.wrapping_sub(c0),
+        )
+    });
+    drop(slaves);
+    assert!(
+        refused.contains("found 7 slaves, the layout expects 14"),
+        "{refused}"
+    );
+    assert_eq!(wkc, 6 * 3 + 1, "6 drives read and write, 1 sensor read");
+    assert_eq!(arm_count, 1);
+    assert!(moved > 0.03, "the wrist turned {moved} rad");
+    assert!(counter_delta > 100, "F/T counter moved {counter_delta}");
 }

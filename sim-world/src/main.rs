@@ -1,4 +1,5 @@
-//! `sim-world`: the simulated dual-arm fabric cell as its own process, paced by the wall clock.
+//! `sim-world`: the simulated fabric cell (two arms, or arm A alone with `--arms 1`) as its own
+//! process, paced by the wall clock.
 //!
 //! It is the other side of the controller's sim bus: every period it takes the newest
 //! `BusOutputs`, steps the world (drives, fabric, F/T sensors) by one period, and publishes
@@ -49,6 +50,10 @@ struct Args {
     /// Seed of the fabric and the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Arms of the cell: 2 (the dual-arm cell) or 1 (arm A alone); match the controller's
+    /// `[[arms]]` tables (its outputs are refused otherwise).
+    #[arg(long, default_value_t = 2)]
+    arms: usize,
     /// Control period of the world, Hz (match the controller's rate).
     #[arg(long, default_value_t = 1000)]
     rate_hz: u32,
@@ -82,11 +87,11 @@ enum ControllerSide {
 
 /// Starts the EtherCAT segment's frame server on `iface`, at a real-time priority above the
 /// stepping loop's when permitted (a real slave answers in hardware).
-fn start_ethercat(iface: &str) -> anyhow::Result<ControllerSide> {
+fn start_ethercat(iface: &str, arms: usize) -> anyhow::Result<ControllerSide> {
     let socket = RawSocket::open(iface)?;
     let halt = Arc::new(AtomicBool::new(false));
     let server_halt = Arc::clone(&halt);
-    let segment: SharedSegment = Arc::new(Mutex::new(Segment::cell(Scaling::default())));
+    let segment: SharedSegment = Arc::new(Mutex::new(Segment::cell_of(arms, Scaling::default())));
     let epoch = std::time::Instant::now();
     let shared = Arc::clone(&segment);
     let server = std::thread::Builder::new()
@@ -128,7 +133,9 @@ extern "C" fn on_freeze(_: libc::c_int) {
 /// What the render thread needs for one frame: a copy of the fabric and the pads.
 struct RenderJob {
     cloth: Cloth,
+    /// The pads of the cell's arms: `pads[..arms]`.
     pads: [PadPose; 2],
+    arms: usize,
     seq: u64,
     stamp_ns: u64,
 }
@@ -137,6 +144,13 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     if !(125..=4000).contains(&args.rate_hz) {
         bail!("--rate-hz: {} is outside 125..=4000 Hz", args.rate_hz);
+    }
+    if !(1..=ipc_types::MAX_ARMS).contains(&args.arms) {
+        bail!(
+            "--arms: {} arms; expected 1 (arm A alone) ..= {} (the dual-arm cell)",
+            args.arms,
+            ipc_types::MAX_ARMS
+        );
     }
     let stop = ipc_types::node::install_stop_handlers();
     let freeze: extern "C" fn(libc::c_int) = on_freeze;
@@ -150,6 +164,7 @@ fn main() -> anyhow::Result<()> {
         period_ns,
         seed: args.seed,
         watchdog_cycles: args.watchdog_cycles,
+        arms: args.arms,
         ..WorldConfig::default()
     };
     let mut world = World::new(cfg).context("building the simulated world")?;
@@ -160,7 +175,7 @@ fn main() -> anyhow::Result<()> {
     let truth_service = node::open_pubsub::<SimTruth>(&n, &SIM_TRUTH)?;
     let truth_tx = node::publisher(&truth_service, &SIM_TRUTH)?;
     let side = match &args.ethercat {
-        Some(iface) => start_ethercat(iface)?,
+        Some(iface) => start_ethercat(iface, world.arm_count())?,
         None => {
             let outputs_service = node::open_pubsub::<BusOutputs>(&n, &SIM_BUS_OUTPUTS)?;
             let inputs_service = node::open_pubsub::<BusInputs>(&n, &SIM_BUS_INPUTS)?;
@@ -172,17 +187,20 @@ fn main() -> anyhow::Result<()> {
         }
     };
 
-    // Two fabric copies circulate between the stepping loop and the render thread, so a frame
-    // costs a copy into an existing buffer, never an allocation.
-    let (job_tx, job_rx) = mpsc::sync_channel::<RenderJob>(2);
-    let (free_tx, free_rx) = mpsc::sync_channel::<RenderJob>(2);
-    for _ in 0..2 {
-        let job = RenderJob {
+    // Three fabric copies circulate between the stepping loop and the render thread (which
+    // keeps the last one shown, for a frozen camera), so a frame costs a copy of the fabric
+    // into an existing buffer, never an allocation, and the frame itself no copy at all.
+    let (job_tx, job_rx) = mpsc::sync_channel::<RenderJob>(3);
+    let (free_tx, free_rx) = mpsc::sync_channel::<RenderJob>(3);
+    for _ in 0..3 {
+        let mut job = RenderJob {
             cloth: world.contact().clone(),
-            pads: *world.pads(),
+            pads: [PadPose::lifted_at([0.0; 2], 0.0, 1.0); 2],
+            arms: world.arm_count(),
             seq: 0,
             stamp_ns: 0,
         };
+        job.pads[..job.arms].copy_from_slice(world.pads());
         free_tx.send(job).context("seeding the render pool")?;
     }
     let prefix = args.prefix.clone();
@@ -216,9 +234,12 @@ fn main() -> anyhow::Result<()> {
         .duration
         .map(|d| std::time::Instant::now() + Duration::from_secs_f64(d));
     eprintln!(
-        "sim-world: running at {} Hz, seed {}",
-        args.rate_hz, args.seed
+        "sim-world: {} arm(s) at {} Hz, seed {}",
+        world.arm_count(),
+        args.rate_hz,
+        args.seed
     );
+    let mut said_refused = false;
 
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
         let tick = pacer.wait();
@@ -243,6 +264,14 @@ fn main() -> anyhow::Result<()> {
         for _ in 0..steps {
             world.step(outputs.as_ref());
         }
+        if !said_refused && world.refused_outputs() > 0 {
+            said_refused = true;
+            eprintln!(
+                "sim-world: the controller's outputs name {} arm(s), this world has {} (--arms): they are not applied",
+                outputs.map_or(0, |o| o.arm_count),
+                world.arm_count()
+            );
+        }
         step_ns_total += t_step.elapsed().as_nanos() as u64;
         let stamp_ns = hal::monotonic_ns();
         world.sample(&mut inputs);
@@ -265,7 +294,7 @@ fn main() -> anyhow::Result<()> {
             match free_rx.try_recv() {
                 Ok(mut job) => {
                     job.cloth.clone_from(world.contact());
-                    job.pads = *world.pads();
+                    job.pads[..job.arms].copy_from_slice(world.pads());
                     job.seq = tick.seq;
                     job.stamp_ns = stamp_ns;
                     if job_tx.send(job).is_err() {
@@ -278,7 +307,7 @@ fn main() -> anyhow::Result<()> {
         if world.cycle() % truth_every == 0 {
             truth_seq += 1;
             let mut truth = SimTruth::new(truth_seq, stamp_ns);
-            for arm in hal::cell::ArmId::ALL {
+            for &arm in world.arms() {
                 let a = arm.index();
                 truth.flange_pose_base[a] = world.flange_pose_base(arm);
                 truth.pad_force_cell_n[a] = world.contact().pad_force_cell(a);
@@ -360,23 +389,29 @@ fn render_loop(
         .map_err(|e| node::port_error(CAMERA_FRAME.name, &e))?;
     let mut rendered = 0u64;
     let mut failed = LostSamples::default();
-    let mut last = vec![0u8; w * h];
-    let mut last_header = FrameHeader::mono8(w as u32, h as u32, 0, 0);
+    // The job of the last frame published: a frozen camera renders it again (the renderer is
+    // deterministic for a state and a frame index), so no frame is ever kept or copied.
+    let mut last: Option<RenderJob> = None;
     while let Ok(job) = jobs.recv() {
+        let frozen = FROZEN.load(Ordering::Relaxed) && last.is_some();
+        let shown = if frozen { last.as_ref() } else { Some(&job) };
         // A camera that cannot deliver a frame drops it; the plant goes on stepping (the
         // stepping loop never waits on this thread).
-        match render_one(
-            &publisher,
-            &mut camera,
-            &job,
-            &mut last,
-            &mut last_header,
-            rendered,
-        ) {
-            Ok(new) => rendered += u64::from(new),
-            Err(e) => failed.record("camera frame", e),
+        if let Some(shown) = shown {
+            match render_one(&publisher, &mut camera, shown) {
+                Ok(()) => rendered += u64::from(!frozen),
+                Err(e) => failed.record("camera frame", e),
+            }
         }
-        if free.send(job).is_err() {
+        let back = if frozen {
+            job
+        } else {
+            match last.replace(job) {
+                Some(previous) => previous,
+                None => continue,
+            }
+        };
+        if free.send(back).is_err() {
             break;
         }
     }
@@ -389,29 +424,29 @@ fn render_loop(
     Ok(rendered)
 }
 
-/// Renders `job` (or repeats the last frame while the camera is frozen) into a loaned sample
-/// and publishes it; true when it rendered a new frame.
+/// Renders `job` straight into a loaned sample (no buffer of its own, no copy) and publishes
+/// it.
 fn render_one(
     publisher: &iceoryx2::port::publisher::Publisher<node::Svc, [u8], FrameHeader>,
     camera: &mut Camera,
     job: &RenderJob,
-    last: &mut [u8],
-    last_header: &mut FrameHeader,
-    rendered: u64,
-) -> anyhow::Result<bool> {
+) -> anyhow::Result<()> {
     let (w, h) = (camera.params().width_px, camera.params().height_px);
     let mut sample = publisher
         .loan_slice_uninit(w * h)
         .map_err(|e| anyhow::anyhow!("loaning a frame: {e:?}"))?;
-    let frozen = FROZEN.load(Ordering::Relaxed) && rendered > 0;
-    if !frozen {
-        *last_header = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
-        camera.render(&job.cloth, &job.pads, job.seq, last);
-    }
-    *sample.user_header_mut() = *last_header;
+    *sample.user_header_mut() = FrameHeader::mono8(w as u32, h as u32, job.seq, job.stamp_ns);
+    camera.render_uninit(
+        &job.cloth,
+        &job.pads[..job.arms],
+        job.seq,
+        sample.payload_mut(),
+    );
+    // SAFETY: the payload is `w * h` bytes, `Camera::pixel_count`, and `render_uninit` wrote
+    // every one of them.
+    let sample = unsafe { sample.assume_init() };
     sample
-        .write_from_slice(last)
         .send()
         .map_err(|e| anyhow::anyhow!("sending a frame: {e:?}"))?;
-    Ok(!frozen)
+    Ok(())
 }

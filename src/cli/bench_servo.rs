@@ -14,6 +14,7 @@
 //!   what the controller does with perfect perception;
 //! - `no_ft`: the model trained without force/torque input (the paper's Fig. 10 ablation).
 
+use super::{SHIPPED_CONFIG, SHIPPED_MODEL};
 use anyhow::{Context, bail};
 use clap::Args as ClapArgs;
 use rt_controller::config::Config;
@@ -26,8 +27,6 @@ use vservo_eval::perturbation::{Scenario, SlippedPerturbation};
 use vservo_eval::record::write_record;
 use vservo_eval::report::{Report, summarise};
 
-const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
-const SHIPPED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small");
 const NO_FT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small-noft");
 
 #[derive(Debug, ClapArgs)]
@@ -109,7 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("--config: reading {}", path.display()))?;
             Config::parse(&text, &path.display().to_string())?
         }
-        None => Config::parse(CONTROLLER_CONFIG, "config/sim.toml (embedded)")?,
+        None => Config::parse(SHIPPED_CONFIG, "config/sim.toml (embedded)")?,
     };
     let mut methods = Vec::new();
     for m in &args.methods {

@@ -55,7 +55,7 @@ pub enum Cmd {
         /// PBVS/IBVS goal of arm A in its base frame: x,y,z mm then rx,ry,rz deg.
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         goal_a: Option<Vec<f64>>,
-        /// PBVS/IBVS goal of arm B in its base frame: x,y,z mm then rx,ry,rz deg.
+        /// PBVS/IBVS goal of arm B in its base frame (a two-arm cell): x,y,z mm then rx,ry,rz deg.
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         goal_b: Option<Vec<f64>>,
     },
@@ -155,10 +155,15 @@ fn law_name(code: u8) -> &'static str {
 
 const ARM_NAMES: [&str; 2] = ["A", "B"];
 
+/// The arms `state` reports (its arm count, at most the slots a message has).
+fn arm_count(state: &RobotState) -> usize {
+    usize::from(state.arm_count).min(ipc_types::MAX_ARMS)
+}
+
 /// The arms whose drive group reports Fault in `state`.
 fn faulted_arms(state: Option<&RobotState>) -> Vec<&'static str> {
     state.map_or_else(Vec::new, |s| {
-        (0..2)
+        (0..arm_count(s))
             .filter(|&a| s.arms[a].drive_state == DriveState::Fault as u8)
             .map(|a| ARM_NAMES[a])
             .collect()
@@ -170,8 +175,9 @@ struct StatusReport {
     mode: &'static str,
     law: &'static str,
     faults: Vec<&'static str>,
-    drives: [&'static str; 2],
-    wrench_n_nm: [[f64; 6]; 2],
+    /// One entry per arm of the cell, arm A first.
+    drives: Vec<&'static str>,
+    wrench_n_nm: Vec<[f64; 6]>,
     correction_age_ms: Option<f64>,
     corrections_received: u64,
     cycles: u64,
@@ -185,8 +191,12 @@ fn report(st: &ControllerStatus, state: &RobotState, perception_up: bool) -> Sta
         mode: ControllerMode::from_code(st.mode).map_or("?", |m| m.name()),
         law: law_name(st.law),
         faults: fault_names(st.fault_bits),
-        drives: [0, 1].map(|a| drive_name(state.arms[a].drive_state)),
-        wrench_n_nm: [0, 1].map(|a| state.arms[a].wrench.to_array()),
+        drives: (0..arm_count(state))
+            .map(|a| drive_name(state.arms[a].drive_state))
+            .collect(),
+        wrench_n_nm: (0..arm_count(state))
+            .map(|a| state.arms[a].wrench.to_array())
+            .collect(),
         correction_age_ms: (st.correction_age_ns != u64::MAX)
             .then_some(st.correction_age_ns as f64 * 1e-6),
         corrections_received: st.corrections_received,
@@ -235,7 +245,7 @@ fn print_report(r: &StatusReport, state: &RobotState) {
             causes.join("; ")
         );
     }
-    for ((name, drives), w) in ARM_NAMES.iter().zip(r.drives).zip(r.wrench_n_nm) {
+    for ((name, drives), w) in ARM_NAMES.iter().zip(&r.drives).zip(&r.wrench_n_nm) {
         println!(
             "arm {name}: drives {drives}  force [{:.2} {:.2} {:.2}] N  torque [{:.3} {:.3} {:.3}] N m",
             w[0], w[1], w[2], w[3], w[4], w[5]
@@ -380,11 +390,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (Law::Cnn, _, _) => bail!(
                     "--goal-a/--goal-b are for pbvs and ibvs: the CNN law's target is the captured image"
                 ),
-                (_, Some(a), Some(b)) => [goal("--goal-a", &a)?, goal("--goal-b", &b)?],
-                (l, _, _) => bail!(
-                    "servo --law {}: give both --goal-a and --goal-b (x,y,z mm, rx,ry,rz deg, each arm's base frame)",
-                    law_name(ServoLaw::from(l) as u8)
-                ),
+                (l, a, b) => {
+                    // A goal for every arm the cell has, and none for an arm it lacks.
+                    let mut w = Watch::open(&n)?;
+                    if !w.wait(STATUS_TIMEOUT)? {
+                        bail!(
+                            "no robot state from rt-controller within {STATUS_TIMEOUT:?} in process group '{prefix}': is it running?"
+                        );
+                    }
+                    let arms = w.last_state.as_ref().map_or(2, arm_count);
+                    let name = law_name(ServoLaw::from(l) as u8);
+                    match (arms, a, b) {
+                        (1, Some(a), None) => [goal("--goal-a", &a)?, Pose::default()],
+                        (1, _, _) => bail!(
+                            "servo --law {name}: this cell has one arm: give --goal-a alone (x,y,z mm, rx,ry,rz deg, its base frame)"
+                        ),
+                        (_, Some(a), Some(b)) => [goal("--goal-a", &a)?, goal("--goal-b", &b)?],
+                        _ => bail!(
+                            "servo --law {name}: give both --goal-a and --goal-b (x,y,z mm, rx,ry,rz deg, each arm's base frame)"
+                        ),
+                    }
+                }
             };
             send(&n, To::Controller, servo(law.into(), goals), K::Servo).map(drop)
         }

@@ -29,8 +29,7 @@ use ipc_types::{
     PoseCorrection, RobotState, ServoLaw, SimTruth,
 };
 use serde::Serialize;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use vservo_eval::criterion::{self, HOLD_S, Hold, WINDOW_S, servo_error};
 use vservo_eval::perturbation::{self, Scenario};
@@ -38,10 +37,11 @@ use vservo_eval::recording::Recorder;
 use vservo_eval::stats::{Quantiles, quantiles};
 use vservo_eval::{images, plots};
 
-/// The controller configuration the demo runs on (the shipped default).
-const CONTROLLER_CONFIG: &str = include_str!("../../config/sim.toml");
-/// The shipped model folder, in this source tree.
-const SHIPPED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/definet-small");
+use super::procs::{Managed, bin_dir, binary, model_dir};
+use super::{SHIPPED_CONFIG, SHIPPED_MODEL};
+
+/// Where a process that died has left its output.
+const REPORT_LOGS: &str = "its log is in the report folder";
 
 #[derive(Debug, ClapArgs)]
 pub struct Args {
@@ -71,62 +71,6 @@ pub struct Args {
     /// Directory of the sim-world, rt-controller and perception binaries (default: beside this one).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
-}
-
-/// A child process, stopped with SIGTERM (then SIGKILL) and reaped however the demo ends.
-struct Managed {
-    name: &'static str,
-    child: Child,
-}
-
-impl Managed {
-    fn spawn(dir: &Path, name: &'static str, args: &[&str], log: &Path) -> anyhow::Result<Self> {
-        let path = dir.join(name);
-        if !path.exists() {
-            bail!(
-                "{} is missing: build the workspace binaries with `cargo build --release --workspace --bins`",
-                path.display()
-            );
-        }
-        let log =
-            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
-        let child = Command::new(&path)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {}", path.display()))?;
-        Ok(Self { name, child })
-    }
-
-    fn check_alive(&mut self) -> anyhow::Result<()> {
-        if let Some(status) = self.child.try_wait()? {
-            bail!(
-                "{} exited early with {status} (see its log in the report folder)",
-                self.name
-            );
-        }
-        Ok(())
-    }
-}
-
-impl Drop for Managed {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on our own, not yet reaped child.
-        unsafe {
-            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
-        }
-        let end = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < end {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// Every subscription of the demo, with the newest value of each.
@@ -295,7 +239,7 @@ fn wait_for(
             return Ok(());
         }
         for p in procs.iter_mut() {
-            p.check_alive()?;
+            p.check_alive().context(REPORT_LOGS)?;
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -320,27 +264,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("{name}: {v} is not a duration; expected seconds > 0");
         }
     }
-    let dir = match &args.bin_dir {
-        Some(d) => d.clone(),
-        None => std::env::current_exe()?
-            .parent()
-            .context("locating the binaries' directory")?
-            .to_path_buf(),
-    };
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(SHIPPED_MODEL));
-    if !model.join("encoder.onnx").exists() {
-        bail!(
-            "--model: {} holds no encoder.onnx; expected a model folder",
-            model.display()
-        );
-    }
+    let dir = bin_dir(args.bin_dir.as_deref())?;
+    let model = model_dir(args.model.as_deref(), SHIPPED_MODEL)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let config_path = args.out.join("controller.toml");
-    std::fs::write(&config_path, CONTROLLER_CONFIG)?;
+    std::fs::write(&config_path, SHIPPED_CONFIG)?;
 
     let prefix = format!("vservo_demo_{}", std::process::id());
     let config = node::config(Some(&prefix))?;
@@ -353,8 +282,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let config_arg = config_path.to_string_lossy().into_owned();
     let model_arg = model.to_string_lossy().into_owned();
     let mut world = Managed::spawn(
-        &dir,
-        "sim-world",
+        &binary(&dir, "sim-world")?,
         &["--prefix", &prefix, "--seed", &seed],
         &args.out.join("sim-world.log"),
     )?;
@@ -367,8 +295,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         |w| w.last_truth.is_some() && w.frame_header.is_some(),
     )?;
     let mut controller = Managed::spawn(
-        &dir,
-        "rt-controller",
+        &binary(&dir, "rt-controller")?,
         &[
             "--config",
             &config_arg,
@@ -380,8 +307,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &args.out.join("rt-controller.log"),
     )?;
     let mut perception = Managed::spawn(
-        &dir,
-        "perception",
+        &binary(&dir, "perception")?,
         &["run", "--prefix", &prefix, "--model", &model_arg],
         &args.out.join("perception.log"),
     )?;
@@ -536,7 +462,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if Instant::now() >= next_print {
             next_print += Duration::from_secs(1);
             for p in procs!().iter_mut() {
-                p.check_alive()?;
+                p.check_alive().context(REPORT_LOGS)?;
             }
             print_progress(
                 &watch,

@@ -6,7 +6,8 @@ use iceoryx2::prelude::Node;
 use ipc_types::node::{self, ReqRes, Svc};
 use ipc_types::services::{CONTROLLER_COMMAND, PERCEPTION_COMMAND};
 use ipc_types::{
-    CommandKind, CommandReply, ControllerMode, OperatorCommand, Pose, RejectReason, ServoLaw, fault,
+    CNN_ARMS, CommandKind, CommandReply, ControllerMode, OperatorCommand, Pose, RejectReason,
+    ServoLaw, fault,
 };
 use std::time::{Duration, Instant};
 
@@ -48,6 +49,7 @@ fn reason_name(code: u32) -> &'static str {
         x if x == RejectReason::SchemaMismatch as u32 => "schema mismatch",
         x if x == RejectReason::BadArgument as u32 => "bad argument",
         x if x == RejectReason::NotReady as u32 => "not ready",
+        x if x == RejectReason::Unsupported as u32 => "not supported on this cell",
         _ => "none",
     }
 }
@@ -83,6 +85,9 @@ pub fn refusal(to: To, kind: CommandKind, reply: &CommandReply) -> String {
         (_, r, _, _) if r == RejectReason::UnknownCode as u32 => {
             "the process does not know this command or law (another vservo version?)".to_owned()
         }
+        (_, r, _, _) if r == RejectReason::Unsupported as u32 => format!(
+            "the CNN law's model (DEFINET) estimates {CNN_ARMS} arms from one image and this cell has another arm count: servo it with pbvs or ibvs"
+        ),
         (To::Perception, r, K::CaptureTarget, _) if r == RejectReason::NotReady as u32 => {
             "perception is not ready: no model loaded (perception run --model DIR), no camera frame yet, or no robot state for the frame's wrench".to_owned()
         }

@@ -2,7 +2,7 @@
 //! state, plays the operator, and can play perception.
 #![allow(dead_code)]
 
-use super::wait_until;
+use super::{Proc, wait_until};
 use iceoryx2::port::client::Client;
 use ipc_types::node::{self, PubSub, Publisher, ReqRes, Subscriber, Svc};
 use ipc_types::services::{
@@ -40,6 +40,51 @@ pub struct Seat {
     seq: u64,
     _services: Services,
     _node: iceoryx2::prelude::Node<Svc>,
+}
+
+/// The shipped configuration `shipped` (text) with seed 003's IBVS gain (0.04 /s, a 25-s time
+/// constant) raised to 1 /s, written to a temporary file named after `tag`.
+pub fn fast_ibvs_config(shipped: &str, tag: &str) -> std::path::PathBuf {
+    assert!(
+        shipped.contains("kp = [0.04, 0.04]"),
+        "the shipped IBVS gain moved"
+    );
+    let path = std::env::temp_dir().join(format!("vservo_{tag}_{}.toml", std::process::id()));
+    std::fs::write(
+        &path,
+        shipped.replace("kp = [0.04, 0.04]", "kp = [1.0, 1.0]"),
+    )
+    .expect("write the test configuration");
+    path
+}
+
+/// A simulated cell's three processes in `seat`'s process group `prefix`: `sim-world
+/// WORLD_ARGS`, and once it publishes its truth `rt-controller --config CONFIG` and `perception
+/// run PERCEPTION_ARGS`; returned once the controller's status and state arrive (panics naming
+/// what did not come up within `up`).
+pub fn start_cell(
+    seat: &mut Seat,
+    prefix: &str,
+    world_args: &[&str],
+    config: &str,
+    perception_args: &[&str],
+    up: Duration,
+) -> [Proc; 3] {
+    let world = Proc::spawn("sim-world", &[&["--prefix", prefix], world_args].concat());
+    assert!(
+        seat.wait(up, |s| s.truth.is_some()),
+        "no truth from sim-world"
+    );
+    let controller = Proc::spawn("rt-controller", &["--config", config, "--prefix", prefix]);
+    let perception = Proc::spawn(
+        "perception",
+        &[&["run", "--prefix", prefix], perception_args].concat(),
+    );
+    assert!(
+        seat.wait(up, |s| s.status.is_some() && s.state.is_some()),
+        "no status from rt-controller"
+    );
+    [world, controller, perception]
 }
 
 impl Seat {

@@ -6,7 +6,7 @@ pub mod cell;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// The directory holding the workspace's binaries (`target/<profile>`).
@@ -43,6 +43,25 @@ pub fn bench_servo(args: &[&str], out: &Path) -> serde_json::Value {
     );
     let text = std::fs::read_to_string(out).unwrap_or_else(|e| panic!("{}: {e}", out.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", out.display()))
+}
+
+/// Runs `vservo ctl --prefix PREFIX ARGS` to its end.
+pub fn ctl(prefix: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("ctl")
+        .args(["--prefix", prefix])
+        .args(args)
+        .output()
+        .expect("run vservo ctl")
+}
+
+/// A finished command's stdout then stderr, as text.
+pub fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 /// An iceoryx2 prefix no other test (or run) shares.

@@ -31,7 +31,7 @@ pub mod socket;
 
 use std::time::Duration;
 
-use ipc_types::NUM_ARMS;
+use ipc_types::MAX_ARMS;
 use ipc_types::bus::{BusInputs, BusOutputs, FtInput};
 
 use crate::{CellBus, Error, ErrorKind, monotonic_ns};
@@ -233,26 +233,37 @@ pub mod ati {
     }
 }
 
-/// Where the cell's two sensors sit on the CAN bus and how to read them.
+/// Where the cell's sensors sit on the CAN bus and how to read them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CanFtConfig {
+    /// Arms, each with its sensor, 1..=[`MAX_ARMS`]: the first `arms` slots of `base_ids`
+    /// and `scaling` are used, the others never read.
+    pub arms: usize,
     /// Base identifier of each arm's sensor.
-    pub base_ids: [u16; NUM_ARMS],
-    pub scaling: [ati::Scaling; NUM_ARMS],
+    pub base_ids: [u16; MAX_ARMS],
+    pub scaling: [ati::Scaling; MAX_ARMS],
     /// How long after the inner exchange the replies may take.
     pub receive_timeout: Duration,
 }
 
 impl CanFtConfig {
+    /// The sensors' base identifiers (the first `arms` slots).
+    pub fn bases(&self) -> &[u16] {
+        &self.base_ids[..self.arms.min(MAX_ARMS)]
+    }
+
     /// The identifiers the master waits for: each sensor's two replies (a socket's receive
     /// filter).
-    pub fn reply_ids(&self) -> [u16; 2 * NUM_ARMS] {
-        let mut ids = [0u16; 2 * NUM_ARMS];
-        for (a, b) in self.base_ids.iter().enumerate() {
-            ids[2 * a] = b.saturating_add(ati::REPLY_A_OFFSET);
-            ids[2 * a + 1] = b.saturating_add(ati::REPLY_B_OFFSET);
-        }
-        ids
+    pub fn reply_ids(&self) -> Vec<u16> {
+        self.bases()
+            .iter()
+            .flat_map(|b| {
+                [
+                    b.saturating_add(ati::REPLY_A_OFFSET),
+                    b.saturating_add(ati::REPLY_B_OFFSET),
+                ]
+            })
+            .collect()
     }
 
     /// Checks the identifiers: each base id and its two reply ids fit 11 bits, and no id of
@@ -261,7 +272,10 @@ impl CanFtConfig {
     /// # Errors
     /// A sentence naming the arm, the id and what was expected.
     pub fn check(&self) -> Result<(), String> {
-        for (a, b) in self.base_ids.iter().enumerate() {
+        if !(1..=MAX_ARMS).contains(&self.arms) {
+            return Err(format!("{} arms, expected 1..={MAX_ARMS}", self.arms));
+        }
+        for (a, b) in self.bases().iter().enumerate() {
             if *b == 0 || *b + ati::REPLY_B_OFFSET > MAX_STANDARD_ID {
                 return Err(format!(
                     "arm {a}: base id {b:#05x} expected within 0x001..={:#05x} (replies on base + 5 and + 6 must fit 11 bits)",
@@ -269,8 +283,8 @@ impl CanFtConfig {
                 ));
             }
         }
-        for a in 0..NUM_ARMS {
-            for b in a + 1..NUM_ARMS {
+        for a in 0..self.arms {
+            for b in a + 1..self.arms {
                 let (x, y) = (self.base_ids[a], self.base_ids[b]);
                 if x.abs_diff(y) <= ati::REPLY_B_OFFSET {
                     return Err(format!(
@@ -279,7 +293,7 @@ impl CanFtConfig {
                 }
             }
         }
-        for (a, s) in self.scaling.iter().enumerate() {
+        for (a, s) in self.scaling.iter().enumerate().take(self.arms) {
             let ok = |v: f64| v.is_finite() && v > 0.0;
             if !ok(s.counts_per_force) || !ok(s.counts_per_torque) {
                 return Err(format!(
@@ -342,10 +356,10 @@ pub struct CanFt<B, T: CanTransport> {
     cfg: CanFtConfig,
     /// The wire's 16-bit sample counter of each sensor, extended to the 32 bits of the
     /// process image (the controller watches it for a frozen sensor).
-    last_wire_counter: [Option<u16>; NUM_ARMS],
-    counter: [u32; NUM_ARMS],
+    last_wire_counter: [Option<u16>; MAX_ARMS],
+    counter: [u32; MAX_ARMS],
     /// Each sensor's last complete reading, kept through the exchanges it failed.
-    last_ft: [FtInput; NUM_ARMS],
+    last_ft: [FtInput; MAX_ARMS],
     stats: CanFtStats,
     last_error: Option<CanFtError<T::Error>>,
 }
@@ -361,9 +375,9 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
             bus,
             can,
             cfg,
-            last_wire_counter: [None; NUM_ARMS],
-            counter: [0; NUM_ARMS],
-            last_ft: [FtInput::default(); NUM_ARMS],
+            last_wire_counter: [None; MAX_ARMS],
+            counter: [0; MAX_ARMS],
+            last_ft: [FtInput::default(); MAX_ARMS],
             stats: CanFtStats::default(),
             last_error: None,
         })
@@ -388,7 +402,7 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
     /// # Errors
     /// The transport's.
     pub fn bias_sensors(&mut self) -> Result<(), T::Error> {
-        for b in self.cfg.base_ids {
+        for &b in self.cfg.bases() {
             self.can.send(&ati::request(b, ati::REQUEST_BIAS))?;
         }
         Ok(())
@@ -400,8 +414,8 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
     fn collect(
         &mut self,
         deadline_ns: u64,
-        samples: &mut [ati::Sample; NUM_ARMS],
-        got: &mut [u8; NUM_ARMS],
+        samples: &mut [ati::Sample; MAX_ARMS],
+        got: &mut [u8; MAX_ARMS],
     ) -> Result<(), CanFtError<T::Error>> {
         let mut first_bad = None;
         while got.iter().any(|g| *g != REPLIES_BOTH && *g != REPLY_BAD) {
@@ -430,7 +444,7 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
                 }));
             };
             let mut matched = false;
-            for (a, base) in self.cfg.base_ids.iter().enumerate() {
+            for (a, base) in self.cfg.bases().iter().enumerate() {
                 let bit = match f.id().wrapping_sub(*base) {
                     ati::REPLY_A_OFFSET => REPLY_A,
                     ati::REPLY_B_OFFSET => REPLY_B,
@@ -464,8 +478,8 @@ impl<B: CellBus, T: CanTransport> CanFt<B, T> {
     }
 
     /// Takes the complete samples of `got` into the readings handed out.
-    fn apply(&mut self, samples: &[ati::Sample; NUM_ARMS], got: &[u8; NUM_ARMS]) {
-        for a in 0..NUM_ARMS {
+    fn apply(&mut self, samples: &[ati::Sample; MAX_ARMS], got: &[u8; MAX_ARMS]) {
+        for a in 0..self.cfg.arms.min(MAX_ARMS) {
             if got[a] != REPLIES_BOTH {
                 continue;
             }
@@ -511,12 +525,14 @@ impl<B: CellBus, T: CanTransport> CellBus for CanFt<B, T> {
             }
         }
         let mut sent = Ok(());
-        for b in self.cfg.base_ids {
+        for &b in self.cfg.bases() {
             sent = sent.and_then(|()| self.can.send(&ati::request(b, ati::REQUEST_SAMPLE)));
         }
         self.bus.exchange(outputs, inputs)?;
-        let mut samples = [ati::Sample::default(); NUM_ARMS];
-        let mut got = [0u8; NUM_ARMS];
+        let mut samples = [ati::Sample::default(); MAX_ARMS];
+        // The slots of arms the cell does not have count as complete: nothing is awaited.
+        let mut got = [REPLIES_BOTH; MAX_ARMS];
+        got[..self.cfg.bases().len()].fill(0);
         let result = sent.map_err(CanFtError::Transport).and_then(|()| {
             let deadline = monotonic_ns() + self.cfg.receive_timeout.as_nanos() as u64;
             self.collect(deadline, &mut samples, &mut got)
@@ -585,8 +601,9 @@ mod tests {
     #[test]
     fn the_config_check_names_the_bad_id() {
         let mut c = CanFtConfig {
+            arms: 2,
             base_ids: [0x100, 0x104],
-            scaling: [ati::Scaling::SIM; NUM_ARMS],
+            scaling: [ati::Scaling::SIM; MAX_ARMS],
             receive_timeout: Duration::from_micros(500),
         };
         let e = c.check().expect_err("overlap");
@@ -600,6 +617,15 @@ mod tests {
         c.base_ids = [0x100, 0x110];
         assert!(c.check().is_ok());
         assert_eq!(c.reply_ids(), [0x105, 0x106, 0x115, 0x116]);
+        // One arm: arm B's slot is neither checked nor listened for.
+        c.arms = 1;
+        c.base_ids[1] = 0x100;
+        assert!(c.check().is_ok());
+        assert_eq!(c.reply_ids(), [0x105, 0x106]);
+        c.arms = 0;
+        assert!(c.check().expect_err("no arm").contains("0 arms"));
+        c.arms = 2;
+        c.base_ids[1] = 0x110;
         c.scaling[0].counts_per_force = 0.0;
         assert!(c.check().expect_err("zero").contains("arm 0"));
     }

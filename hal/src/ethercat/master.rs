@@ -53,7 +53,7 @@ use crate::canopen::sdo::AbortCode;
 use crate::{CellBus, Error, ErrorKind};
 use ethercat_soem_ctx::Ctx;
 use ipc_types::bus::{BusInputs, BusOutputs};
-use ipc_types::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION};
+use ipc_types::{MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION};
 use std::ffi::CString;
 use std::time::{Duration, Instant};
 
@@ -73,12 +73,15 @@ const SDO_TIMEOUT: Duration = Duration::from_millis(500);
 /// Where each device sits on the segment and what it must be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Layout {
+    /// Arms on the line, 1..=[`MAX_ARMS`]: the first `arms` rows of `drive_positions` and
+    /// entries of `ft_positions` are used, the others never read.
+    pub arms: usize,
     /// Slave positions (1-based, in wire order) of arm A's six drives, then arm B's.
-    pub drive_positions: [[u16; NUM_JOINTS]; NUM_ARMS],
-    /// Slave positions of arm A's and arm B's force/torque sensors; `None`: the sensors are
-    /// not on this line (read over CAN, `hal::can::CanFt`), and the F/T half of the inputs is
-    /// left as it was.
-    pub ft_positions: Option<[u16; NUM_ARMS]>,
+    pub drive_positions: [[u16; NUM_JOINTS]; MAX_ARMS],
+    /// Slave positions of each arm's force/torque sensor; `None`: the sensors are not on
+    /// this line (read over CAN, `hal::can::CanFt`), and the F/T half of the inputs is left
+    /// as it was.
+    pub ft_positions: Option<[u16; MAX_ARMS]>,
     pub drive_identity: SlaveIdentity,
     pub ft_identity: SlaveIdentity,
 }
@@ -86,31 +89,54 @@ pub struct Layout {
 impl Default for Layout {
     /// The simulator's line: arm A's drives at 1..=6, arm B's at 7..=12, the sensors at 13, 14.
     fn default() -> Self {
-        let mut drive_positions = [[0u16; NUM_JOINTS]; NUM_ARMS];
-        for (a, arm) in drive_positions.iter_mut().enumerate() {
-            for (j, p) in arm.iter_mut().enumerate() {
-                *p = (a * NUM_JOINTS + j + 1) as u16;
-            }
-        }
-        let n = (NUM_ARMS * NUM_JOINTS) as u16;
-        Self {
-            drive_positions,
-            ft_positions: Some([n + 1, n + 2]),
-            drive_identity: SlaveIdentity::SIM_DRIVE,
-            ft_identity: SlaveIdentity::SIM_FT,
-        }
+        Self::sim(MAX_ARMS)
     }
 }
 
 impl Layout {
+    /// The simulator's line of `arms` arms: each arm's six drives in turn (1..=6, 7..=12,
+    /// ...), then one sensor per arm.
+    pub fn sim(arms: usize) -> Self {
+        let arms = arms.clamp(1, MAX_ARMS);
+        let mut drive_positions = [[0u16; NUM_JOINTS]; MAX_ARMS];
+        let mut ft_positions = [0u16; MAX_ARMS];
+        let n = (arms * NUM_JOINTS) as u16;
+        for a in 0..arms {
+            for (j, p) in drive_positions[a].iter_mut().enumerate() {
+                *p = (a * NUM_JOINTS + j + 1) as u16;
+            }
+            ft_positions[a] = n + 1 + a as u16;
+        }
+        Self {
+            arms,
+            drive_positions,
+            ft_positions: Some(ft_positions),
+            drive_identity: SlaveIdentity::SIM_DRIVE,
+            ft_identity: SlaveIdentity::SIM_FT,
+        }
+    }
+
     /// The number of slaves the layout names.
     pub const fn slave_count(&self) -> usize {
-        NUM_ARMS * NUM_JOINTS
+        self.arms * NUM_JOINTS
             + if self.ft_positions.is_some() {
-                NUM_ARMS
+                self.arms
             } else {
                 0
             }
+    }
+
+    /// The drive positions of the arms on the line.
+    pub fn drives(&self) -> &[[u16; NUM_JOINTS]] {
+        &self.drive_positions[..self.arms.min(MAX_ARMS)]
+    }
+
+    /// The sensor positions of the arms on the line (empty: the sensors are elsewhere).
+    pub fn sensors(&self) -> &[u16] {
+        match &self.ft_positions {
+            Some(p) => &p[..self.arms.min(MAX_ARMS)],
+            None => &[],
+        }
     }
 
     /// The simulator's line without its sensors: the drives alone at 1..=12.
@@ -265,10 +291,10 @@ pub struct EthercatBus {
     /// Boxed: SOEM's slave records point into `ctx.io_map`, so the context must never move.
     ctx: Box<Ctx>,
     cfg: MasterConfig,
-    drives: [[Slot; NUM_JOINTS]; NUM_ARMS],
+    drives: [[Slot; NUM_JOINTS]; MAX_ARMS],
     /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs); `None` where
     /// the sensors are not on this line.
-    fts: Option<[usize; NUM_ARMS]>,
+    fts: Option<[usize; MAX_ARMS]>,
     expected_wkc: i32,
     /// Where the I/O map's outputs end: `[0, outputs_len)` is written by the master.
     outputs_len: usize,
@@ -375,8 +401,8 @@ impl EthercatBus {
         let _io_bytes = ctx.config_map_group(0);
         let base = ctx.io_map.as_ptr() as usize;
         let offset = |p: &[u8]| p.as_ptr() as usize - base;
-        let mut drives = [[Slot::default(); NUM_JOINTS]; NUM_ARMS];
-        let mut fts = cfg.layout.ft_positions.map(|_| [0usize; NUM_ARMS]);
+        let mut drives = [[Slot::default(); NUM_JOINTS]; MAX_ARMS];
+        let mut fts = cfg.layout.ft_positions.map(|_| [0usize; MAX_ARMS]);
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let s = &ctx.slaves()[position];
             let (want_out, want_in) = if *role == "drive" {
@@ -396,7 +422,7 @@ impl EthercatBus {
                 });
             }
         }
-        for (slots, positions) in drives.iter_mut().zip(&cfg.layout.drive_positions) {
+        for (slots, positions) in drives.iter_mut().zip(cfg.layout.drives()) {
             for (slot, &p) in slots.iter_mut().zip(positions) {
                 let s = &ctx.slaves()[usize::from(p)];
                 *slot = Slot {
@@ -405,8 +431,8 @@ impl EthercatBus {
                 };
             }
         }
-        if let (Some(fts), Some(positions)) = (&mut fts, &cfg.layout.ft_positions) {
-            for (at, &p) in fts.iter_mut().zip(positions) {
+        if let Some(fts) = &mut fts {
+            for (at, &p) in fts.iter_mut().zip(cfg.layout.sensors()) {
                 *at = offset(ctx.slaves()[usize::from(p)].inputs());
             }
         }
@@ -551,7 +577,8 @@ impl CellBus for EthercatBus {
         inputs: &mut BusInputs,
     ) -> Result<(), Self::Error> {
         let s = self.cfg.scaling;
-        for a in 0..NUM_ARMS {
+        let arms = self.cfg.layout.drives().len();
+        for a in 0..arms {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].out_at;
                 let mut buf = [0u8; DRIVE_OUTPUT_BYTES];
@@ -578,7 +605,8 @@ impl CellBus for EthercatBus {
         // answer the previous exchange's.
         fresh.applied_seq = self.last_seq;
         fresh.stamp_ns = crate::monotonic_ns();
-        for a in 0..NUM_ARMS {
+        fresh.arm_count = arms as u8;
+        for a in 0..arms {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].in_at;
                 let mut buf = [0u8; DRIVE_INPUT_BYTES];
@@ -727,12 +755,12 @@ fn hex(data: &[u8]) -> String {
 
 fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
     let mut v = vec![("master", layout.drive_identity); layout.slave_count() + 1];
-    for arm in &layout.drive_positions {
+    for arm in layout.drives() {
         for &p in arm {
             v[usize::from(p)] = ("drive", layout.drive_identity);
         }
     }
-    for &p in layout.ft_positions.iter().flatten() {
+    for &p in layout.sensors() {
         v[usize::from(p)] = ("force/torque sensor", layout.ft_identity);
     }
     v
@@ -740,6 +768,12 @@ fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
 
 /// Every position in 1..=N exactly once.
 fn validate_layout(layout: &Layout) -> Result<(), EthercatError> {
+    if !(1..=MAX_ARMS).contains(&layout.arms) {
+        return Err(EthercatError::Layout(format!(
+            "{} arms, expected 1..={MAX_ARMS}",
+            layout.arms
+        )));
+    }
     let n = layout.slave_count();
     if n > usize::from(MAX_SLAVES) {
         return Err(EthercatError::Layout(format!(
@@ -747,11 +781,7 @@ fn validate_layout(layout: &Layout) -> Result<(), EthercatError> {
         )));
     }
     let mut seen = vec![false; n + 1];
-    let all = layout
-        .drive_positions
-        .iter()
-        .flatten()
-        .chain(layout.ft_positions.iter().flatten());
+    let all = layout.drives().iter().flatten().chain(layout.sensors());
     for &p in all {
         let i = usize::from(p);
         if i == 0 || i > n {
@@ -782,6 +812,17 @@ mod tests {
         l.drive_positions[1][5] = 13;
         let e = validate_layout(&l).expect_err("outside");
         assert!(e.to_string().contains("outside 1..=12"), "{e}");
+    }
+
+    #[test]
+    fn a_one_arm_line_has_its_six_drives_then_its_sensor() {
+        let l = Layout::sim(1);
+        assert_eq!(l.slave_count(), 7);
+        assert_eq!(l.drives(), &[[1, 2, 3, 4, 5, 6]]);
+        assert_eq!(l.sensors(), &[7]);
+        assert!(validate_layout(&l).is_ok());
+        let e = validate_layout(&Layout { arms: 0, ..l }).expect_err("no arm");
+        assert!(e.to_string().contains("0 arms"), "{e}");
     }
 
     #[test]

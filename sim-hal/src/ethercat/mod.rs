@@ -42,7 +42,7 @@ use hal::ethercat::{
     Scaling, SlaveIdentity,
 };
 use ipc_types::bus::{BusInputs, BusOutputs};
-use ipc_types::{NUM_ARMS, NUM_JOINTS, SCHEMA_VERSION};
+use ipc_types::{MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION};
 use sii::{MailboxSpec, ProcessSm, SlaveSpec};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
@@ -167,11 +167,13 @@ pub struct SegmentStats {
 pub struct Segment {
     slaves: Vec<Esc>,
     scaling: Scaling,
+    /// Arms on the line (their drives, then their sensors).
+    arms: usize,
     /// Positions (0-based) of each drive.
-    drives: [[usize; NUM_JOINTS]; NUM_ARMS],
+    drives: [[usize; NUM_JOINTS]; MAX_ARMS],
     /// Positions (0-based) of each sensor; `None`: a line of drives alone (the sensors on
     /// CAN, `sim_hal::can`).
-    fts: Option<[usize; NUM_ARMS]>,
+    fts: Option<[usize; MAX_ARMS]>,
     fresh_outputs: bool,
     seq: u64,
     stats: SegmentStats,
@@ -180,20 +182,27 @@ pub struct Segment {
 impl Segment {
     /// The cell's line: arm A's drives, arm B's, then the two sensors (hal's default layout).
     pub fn cell(scaling: Scaling) -> Self {
-        Self::line(scaling, true)
+        Self::line(MAX_ARMS, scaling, true)
+    }
+
+    /// A cell of `arms` arms (clamped to 1..=[`MAX_ARMS`]): each arm's six drives in turn,
+    /// then one sensor per arm (hal's `Layout::sim(arms)`).
+    pub fn cell_of(arms: usize, scaling: Scaling) -> Self {
+        Self::line(arms, scaling, true)
     }
 
     /// The cell's drives alone, arm A's then arm B's (`hal`'s `Layout::drives_only`): the
     /// sensors are read over CAN.
     pub fn drives_only(scaling: Scaling) -> Self {
-        Self::line(scaling, false)
+        Self::line(MAX_ARMS, scaling, false)
     }
 
-    fn line(scaling: Scaling, with_sensors: bool) -> Self {
-        let n = NUM_ARMS * NUM_JOINTS + if with_sensors { NUM_ARMS } else { 0 };
+    fn line(arms: usize, scaling: Scaling, with_sensors: bool) -> Self {
+        let arms = arms.clamp(1, MAX_ARMS);
+        let n = arms * NUM_JOINTS + if with_sensors { arms } else { 0 };
         let mut slaves = Vec::with_capacity(n);
-        let mut drives = [[0usize; NUM_JOINTS]; NUM_ARMS];
-        for (a, arm) in drives.iter_mut().enumerate() {
+        let mut drives = [[0usize; NUM_JOINTS]; MAX_ARMS];
+        for (a, arm) in drives.iter_mut().enumerate().take(arms) {
             for (j, p) in arm.iter_mut().enumerate() {
                 *p = a * NUM_JOINTS + j;
                 let mut spec = drive_spec();
@@ -204,16 +213,17 @@ impl Segment {
             }
         }
         let fts = with_sensors.then(|| {
-            let mut fts = [0usize; NUM_ARMS];
-            for (a, p) in fts.iter_mut().enumerate() {
-                *p = NUM_ARMS * NUM_JOINTS + a;
-                slaves.push(Esc::new(ft_spec(), a + 1 == NUM_ARMS));
+            let mut fts = [0usize; MAX_ARMS];
+            for (a, p) in fts.iter_mut().enumerate().take(arms) {
+                *p = arms * NUM_JOINTS + a;
+                slaves.push(Esc::new(ft_spec(), a + 1 == arms));
             }
             fts
         });
         Self {
             slaves,
             scaling,
+            arms,
             drives,
             fts,
             fresh_outputs: false,
@@ -228,7 +238,7 @@ impl Segment {
     #[must_use]
     pub fn with_drive_defaults(mut self, defaults: DriveDefaults) -> Self {
         let n = self.slaves.len();
-        for &p in self.drives.iter().flatten() {
+        for &p in self.drives[..self.arms].iter().flatten() {
             let mut spec = drive_spec_with(defaults);
             if let Some(m) = &mut spec.mailbox {
                 m.coe.serial = p as u32 + 1;
@@ -385,7 +395,7 @@ impl Segment {
 
     /// Whether every drive is in OP without error.
     pub fn all_drives_operational(&self) -> bool {
-        self.drives
+        self.drives[..self.arms]
             .iter()
             .flatten()
             .all(|&p| self.slaves[p].operational())
@@ -393,7 +403,7 @@ impl Segment {
 
     /// Encodes the world's inputs into the slaves' TxPDO buffers.
     pub fn set_inputs(&mut self, inputs: &BusInputs) {
-        for a in 0..NUM_ARMS {
+        for a in 0..self.arms {
             for j in 0..NUM_JOINTS {
                 let mut b = [0u8; DRIVE_INPUT_BYTES];
                 self.scaling
@@ -416,7 +426,8 @@ impl Segment {
         }
         let mut o = BusOutputs::new(self.seq, stamp_ns);
         o.schema_version = SCHEMA_VERSION;
-        for a in 0..NUM_ARMS {
+        o.arm_count = self.arms as u8;
+        for a in 0..self.arms {
             for j in 0..NUM_JOINTS {
                 let s = &self.slaves[self.drives[a][j]];
                 let mut b = [0u8; DRIVE_OUTPUT_BYTES];

@@ -1,4 +1,6 @@
-//! Fixed-bound latency histograms for the loop's wake-up latency and compute time.
+//! Fixed-bound latency histograms: the controller's wake-up latency and compute time, the
+//! frame-to-correction stages of perception and the controller, summarised as a
+//! [`LatencySummary`] wherever they are reported.
 //!
 //! Log-linear buckets (HdrHistogram's idea, two significant binary digits plus four
 //! sub-bucket bits): values below 16 ns have their own bucket, above that each power of two
@@ -6,7 +8,7 @@
 //! overflow bucket. The relative error of a percentile is below 1/16; the maximum is exact.
 //! Recording is a handful of integer operations, no allocation.
 
-use ipc_types::LatencySummary;
+use crate::LatencySummary;
 
 const SUB_BITS: u32 = 4;
 const SUB: usize = 1 << SUB_BITS;
@@ -91,7 +93,10 @@ impl Histogram {
         if self.total == 0 {
             return 0;
         }
-        let rank = ((q.clamp(0.0, 1.0) * self.total as f64).ceil() as u64).max(1);
+        // ceil(q * total) without libm (no_std): truncate, and step up when that lost a fraction.
+        let x = q.clamp(0.0, 1.0) * self.total as f64;
+        let t = x as u64;
+        let rank = (if (t as f64) < x { t + 1 } else { t }).max(1);
         let mut seen = 0u64;
         for (b, c) in self.counts.iter().enumerate() {
             seen += c;
