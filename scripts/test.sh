@@ -16,7 +16,8 @@ fi
 # veth pair in a network namespace with iproute2's `ip`. Installed with apt-get when missing.
 # Nothing else: iceoryx2 needs no system library, tract is pure Rust, the perception tests use
 # recorded onnxruntime/PyTorch fixtures, and the multi-process tests start this workspace's
-# own binaries.
+# own binaries. onnxruntime, perception's second runtime, is loaded at run time from the PyPI
+# wheel: installed into .venv below when PyPI answers (its tests then must run), else they skip.
 missing=()
 need_cmd cmake || missing+=(cmake)
 compgen -G "/usr/lib/llvm-*/lib/libclang.so" >/dev/null || missing+=(libclang-dev)
@@ -41,17 +42,29 @@ else
     echo "note: no network namespaces here (needs root): the EtherCAT veth tests will skip" >&2
 fi
 
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv 2>/dev/null || true
+fi
+if [ -x .venv/bin/python ] && { .venv/bin/python -c "import onnxruntime" 2>/dev/null \
+    || .venv/bin/pip install -q "onnxruntime==1.32.0" "numpy==2.4.6" >/dev/null 2>&1; }; then
+    export VSERVO_REQUIRE_ONNXRUNTIME=1
+else
+    echo "note: no onnxruntime wheel (python3 -m venv .venv && .venv/bin/pip install onnxruntime): its runtime's tests will skip" >&2
+fi
+
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 set -x
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
 cargo clippy -p rt-controller --features ethercat,can --bins -- -D warnings
 cargo clippy -p hal --features socketcan --all-targets -- -D warnings
+cargo clippy -p perception -p vservo --features onnxruntime --all-targets -- -D warnings
 # The multi-process tests start the real binaries: build them first, rt-controller with its
 # EtherCAT backend for tests/ethercat_processes.rs and its CAN F/T link (the same features for
-# the tests, or cargo would rebuild the binary without them).
-cargo build --workspace --bins --features rt-controller/ethercat,rt-controller/can
-cargo test --workspace --features rt-controller/ethercat,rt-controller/can
+# the tests, or cargo would rebuild the binary without them), perception with its second runtime.
+features=rt-controller/ethercat,rt-controller/can,perception/onnxruntime
+cargo build --workspace --bins --features "$features"
+cargo test --workspace --features "$features"
 # Every benchmark once, in criterion's test mode (a broken set-up fails here, not only when
 # someone measures); the EtherCAT exchange bench skips without a network namespace.
 cargo bench --workspace -- --test

@@ -170,7 +170,10 @@ impl Perception {
             n.on_frame(&self.header, &self.frame)
                 .map_err(|e| e.to_string())?;
             let reply = n
-                .on_command(&OperatorCommand::new(CommandKind::CaptureTarget, 0))
+                .on_command(
+                    &OperatorCommand::new(CommandKind::CaptureTarget, 0),
+                    Some((&self.header, &self.frame)),
+                )
                 .map_err(|e| e.to_string())?;
             if reply.accepted == 0 {
                 return Err(format!(

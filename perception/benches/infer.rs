@@ -36,6 +36,7 @@ fn bench(c: &mut Criterion) {
         &LoadOptions {
             full: true,
             threads: 1,
+            ..LoadOptions::default()
         },
     ) {
         Ok(n) => n,

@@ -129,6 +129,7 @@ pub fn infer(args: &Args) -> anyhow::Result<serde_json::Value> {
         &LoadOptions {
             full: args.full,
             threads: 1,
+            ..LoadOptions::default()
         },
     )?;
     let tgt = read_png_gray(&args.target)?;

@@ -97,24 +97,20 @@ impl PerceptionIpc {
         Ok(n)
     }
 
-    /// Runs `process` on the newest pending camera frame, in place in shared memory, and
-    /// returns its result; `None` when no frame is pending. Older pending frames are dropped.
+    /// The newest pending camera frame, still in shared memory (`None` when none is pending).
+    /// The subscriber's buffer holds one sample, so it is the newest the camera published.
+    /// The caller may keep it (the frame it processed last) while it asks for the next: the
+    /// service lets a subscriber borrow two samples at once
+    /// (`CAMERA_FRAME.subscriber_max_borrowed_samples`), and a kept sample is released when
+    /// it is dropped.
     ///
     /// # Errors
     /// [`CycleError::Receive`].
-    pub fn with_newest_frame<R>(
-        &self,
-        process: impl FnOnce(&FrameHeader, &[u8]) -> R,
-    ) -> Result<Option<R>, CycleError> {
-        let mut newest = None;
-        for _ in 0..4 {
-            match self.frames.receive() {
-                Ok(Some(sample)) => newest = Some(sample),
-                Ok(None) => break,
-                Err(_) => return Err(CycleError::Receive("camera frame")),
-            }
+    pub fn newest_frame(&self) -> Result<Option<SharedFrame>, CycleError> {
+        match self.frames.receive() {
+            Ok(sample) => Ok(sample.map(SharedFrame)),
+            Err(_) => Err(CycleError::Receive("camera frame")),
         }
-        Ok(newest.map(|sample| process(sample.user_header(), sample.payload())))
     }
 
     /// Publishes a correction.
@@ -142,5 +138,21 @@ impl PerceptionIpc {
         handle: impl FnMut(&OperatorCommand) -> CommandReply,
     ) -> Result<usize, CycleError> {
         node::serve(&self.commands, 4, handle)
+    }
+}
+
+/// A camera frame in the camera's shared memory, read in place; released when dropped.
+#[derive(Debug)]
+pub struct SharedFrame(iceoryx2::sample::Sample<Svc, [u8], FrameHeader>);
+
+impl SharedFrame {
+    /// Its header.
+    pub fn header(&self) -> &FrameHeader {
+        self.0.user_header()
+    }
+
+    /// Its pixels.
+    pub fn pixels(&self) -> &[u8] {
+        self.0.payload()
     }
 }

@@ -45,9 +45,17 @@ struct RunArgs {
     /// Model folder (encoder.onnx, head.onnx). Without it, only invalid corrections go out.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// tract threads.
+    /// Threads of the network's runtime.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// The network's runtime: `tract` (the default) or `onnxruntime` (a build with the
+    /// `onnxruntime` feature, and onnxruntime's shared library).
+    #[arg(long, default_value = "tract")]
+    runtime: perception::runtime::Runtime,
+    /// onnxruntime's shared library (`libonnxruntime.so.1.x`); without it VSERVO_ONNXRUNTIME,
+    /// ORT_DYLIB_PATH, the wheel in `.venv`, then the system's library.
+    #[arg(long)]
+    onnxruntime_library: Option<PathBuf>,
     /// iceoryx2 prefix of the process group.
     #[arg(long)]
     prefix: Option<String>,
@@ -125,6 +133,8 @@ impl From<&Histogram> for LatencyUs {
 
 #[derive(Debug, serde::Serialize)]
 struct Summary {
+    /// The network's runtime (`null` without a model).
+    runtime: Option<&'static str>,
     corrections: u64,
     invalid: u64,
     rejected_frames: u64,
@@ -150,15 +160,22 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(dir) => {
             let options = LoadOptions {
                 threads: args.threads,
+                runtime: args.runtime,
+                onnxruntime_library: args.onnxruntime_library.clone(),
                 ..LoadOptions::default()
             };
             let m = Definet::load(dir, &options)
                 .with_context(|| format!("perception: loading the model in {}", dir.display()))?;
             eprintln!(
-                "perception: model {} (id {:016x}) loaded",
+                "perception: model {} (id {:016x}) loaded on {}, {} thread(s)",
                 dir.display(),
-                m.model_id()
+                m.model_id(),
+                m.runtime(),
+                args.threads
             );
+            if let Some((lib, info)) = perception::onnxruntime_loaded() {
+                eprintln!("perception: onnxruntime from {} ({info})", lib.display());
+            }
             Some(m)
         }
         None => {
@@ -196,6 +213,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let now_ns = || start.elapsed().as_nanos() as u64;
     let mut stages = Stages::default();
+    // The newest frame the core took, kept in shared memory until the next one is taken.
+    let mut held: Option<perception::ipc::SharedFrame> = None;
     let end = args.duration.map(|d| start + Duration::from_secs_f64(d));
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
         let t = now_ns();
@@ -209,7 +228,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             ),
             None => {}
         }
-        ipc.serve_commands(|cmd| match node.on_command(cmd) {
+        let newest = held.as_ref().map(|f| (f.header(), f.pixels()));
+        ipc.serve_commands(|cmd| match node.on_command(cmd, newest) {
             Ok(reply) => {
                 if reply.accepted == 1
                     && CommandKind::from_code(cmd.kind) == Some(CommandKind::CaptureTarget)
@@ -230,10 +250,20 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             }
         })?;
         let mut taken = (0u64, 0u64);
-        let processed = ipc.with_newest_frame(|header, pixels| {
-            taken = (header.stamp_ns, monotonic_ns());
-            node.on_frame(header, pixels)
-        })?;
+        let processed = match ipc.newest_frame()? {
+            Some(frame) => {
+                taken = (frame.header().stamp_ns, monotonic_ns());
+                let r = node.on_frame(frame.header(), frame.pixels());
+                // The frame the core took is kept (in shared memory) for the features and a
+                // capture; a repeated or refused one is released at once.
+                let h = frame.header();
+                if node.newest_frame() == Some((h.seq, h.stamp_ns)) {
+                    held = Some(frame);
+                }
+                Some(r)
+            }
+            None => None,
+        };
         match processed {
             Some(Ok(Some(mut c))) => {
                 let inferred = monotonic_ns();
@@ -266,8 +296,11 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             None => std::thread::sleep(IDLE),
         }
         // The IBVS features of a new frame, after its correction is out (they need no robot
-        // state and no model), on the core's copy: the shared-memory sample is released.
-        if let Some(f) = node.features() {
+        // state and no model), on the kept sample, in place.
+        if let Some(f) = held
+            .as_ref()
+            .and_then(|fr| node.features(fr.header(), fr.pixels()))
+        {
             ipc.publish_features(&f)?;
         }
     }
@@ -284,6 +317,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     if let Some(path) = &args.json {
         let summary = Summary {
+            runtime: node.model().map(|m| m.runtime().name()),
             corrections: s.corrections,
             invalid: s.invalid,
             rejected_frames: s.rejected_frames,

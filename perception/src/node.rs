@@ -25,6 +25,14 @@
 //!   nothing, so the controller's corrections go stale as they should.
 //! - IBVS features ([`Node::features`]) of the newest frame, on request, after the correction:
 //!   they need neither a model nor a robot state.
+//!
+//! # The frame stays where it is
+//! The core keeps no copy of a frame. [`Node::on_frame`] runs the model on the pixels it is
+//! given (in the `perception` process: the camera's shared-memory sample, in place), and the
+//! driver keeps the newest frame it handed in (the process holds that sample until the next
+//! one) for the two uses that come after: [`Node::features`] and a target capture
+//! ([`Node::on_command`]). Both take the frame back with its header and use it only if it is
+//! the frame the core took last (same sequence number, capture stamp and size).
 
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -126,9 +134,10 @@ pub struct Node {
     history: VecDeque<RobotState>,
     last_state_ns: Option<u64>,
     controller_alive: bool,
-    /// The newest frame (a copy: the shared-memory sample is released after `on_frame`).
-    frame: Vec<u8>,
-    frame_size: (usize, usize),
+    /// The largest frame taken.
+    max_frame_bytes: usize,
+    /// The newest frame taken, its size (none: no frame yet).
+    frame_size: Option<(usize, usize)>,
     frame_stamp_ns: Option<u64>,
     frame_seq: u64,
     /// The newest frame's features have not been asked for yet.
@@ -143,7 +152,7 @@ pub struct Node {
 
 impl Node {
     /// A core around `model` (`None`: invalid corrections only, IBVS features still found).
-    /// Allocates its buffers once, here, for frames up to `max_frame_bytes`.
+    /// Takes frames up to `max_frame_bytes`.
     pub fn new(model: Option<Definet>, config: NodeConfig, max_frame_bytes: usize) -> Self {
         Self {
             config,
@@ -152,8 +161,8 @@ impl Node {
             history: VecDeque::with_capacity(config.history),
             last_state_ns: None,
             controller_alive: false,
-            frame: Vec::with_capacity(max_frame_bytes),
-            frame_size: (0, 0),
+            max_frame_bytes,
+            frame_size: None,
             frame_stamp_ns: None,
             frame_seq: 0,
             features_due: false,
@@ -204,8 +213,7 @@ impl Node {
         self.history.clear();
         self.last_state_ns = None;
         self.controller_alive = false;
-        self.frame.clear();
-        self.frame_size = (0, 0);
+        self.frame_size = None;
         self.frame_stamp_ns = None;
         self.features_due = false;
     }
@@ -241,9 +249,10 @@ impl Node {
             .filter(|s| s.stamp_ns.abs_diff(stamp_ns) <= self.config.match_slack_ns)
     }
 
-    /// A camera frame: `header` and its Mono8 payload. Returns the correction to publish, or
-    /// `None` for a repeated frame or one that matches no robot state. The frame is kept as the
-    /// newest (for a target capture and [`Self::features`]).
+    /// A camera frame: `header` and its Mono8 payload, read in place. Returns the correction to
+    /// publish, or `None` for a repeated frame or one that matches no robot state. A frame newer
+    /// than the last becomes the newest ([`Self::newest_frame`]): the driver keeps it for a
+    /// target capture and [`Self::features`].
     ///
     /// `correction.publish_stamp_ns` is the newest robot state's stamp (the controller's "now"
     /// as far as perception knows); a driver that models a transport delay overwrites it.
@@ -278,7 +287,7 @@ impl Node {
         let well_formed = Encoding::from_code(header.encoding) == Some(Encoding::Mono8)
             && header.stride == header.width
             && header.payload_len() == pixels.len()
-            && pixels.len() <= self.frame.capacity();
+            && pixels.len() <= self.max_frame_bytes;
         if !well_formed {
             return Err(FrameError::Malformed {
                 seq: header.seq,
@@ -293,9 +302,7 @@ impl Node {
             return Ok(None);
         }
         self.frame_stamp_ns = Some(header.stamp_ns);
-        self.frame.clear();
-        self.frame.extend_from_slice(pixels);
-        self.frame_size = (header.width as usize, header.height as usize);
+        self.frame_size = Some((header.width as usize, header.height as usize));
         self.frame_seq = header.seq;
         self.features_due = true;
         let Some(state) = self.state_at(header.stamp_ns).copied() else {
@@ -318,7 +325,7 @@ impl Node {
             // arm's base frame and each F/T reading in its sensor frame.
             let poses = state.arms.map(|a| a.ee_pose.to_array());
             let forces = state.arms.map(|a| a.wrench.to_array());
-            let frame = Frame::new(self.frame_size.0, self.frame_size.1, pixels);
+            let frame = Frame::new(header.width as usize, header.height as usize, pixels);
             let out = m
                 .infer(&frame, &poses, &forces)
                 .map_err(|source| FrameError::Model {
@@ -336,16 +343,32 @@ impl Node {
         Ok(Some(c))
     }
 
-    /// The IBVS features of the newest frame, once per frame (`None` when there is no frame not
-    /// yet asked for). Each arm's disc centroid, `perception::features`.
-    pub fn features(&mut self) -> Option<ImageFeatures> {
+    /// The sequence number and capture stamp of the newest frame taken, if any.
+    pub fn newest_frame(&self) -> Option<(u64, u64)> {
+        self.frame_stamp_ns.map(|t| (self.frame_seq, t))
+    }
+
+    /// Whether `header` and `pixels` are the newest frame taken.
+    fn is_newest(&self, header: &FrameHeader, pixels: &[u8]) -> Option<(usize, usize)> {
+        let (w, h) = self.frame_size?;
+        (self.newest_frame() == Some((header.seq, header.stamp_ns))
+            && (header.width as usize, header.height as usize) == (w, h)
+            && pixels.len() == w * h)
+            .then_some((w, h))
+    }
+
+    /// The IBVS features of the newest frame, once per frame: `header` and `pixels` are that
+    /// frame as the driver kept it (`None` when it has been asked for already, or when what is
+    /// given is not the newest frame taken). Each arm's disc centroid, `perception::features`.
+    pub fn features(&mut self, header: &FrameHeader, pixels: &[u8]) -> Option<ImageFeatures> {
+        let (w, h) = self.is_newest(header, pixels)?;
         if !std::mem::take(&mut self.features_due) {
             return None;
         }
         let mut f = ImageFeatures::new(self.feature_seq);
         f.image_seq = self.frame_seq;
         f.image_stamp_ns = self.frame_stamp_ns.unwrap_or(0);
-        let frame = Frame::new(self.frame_size.0, self.frame_size.1, &self.frame);
+        let frame = Frame::new(w, h, pixels);
         // Only the arms the cell has (the newest state's count; all before the first state).
         let arms = self
             .history
@@ -364,11 +387,16 @@ impl Node {
         Some(f)
     }
 
-    /// An operator command. `Ping` is always answered; `CaptureTarget` makes the newest frame the
-    /// model's target, with the wrench of the robot state matching that frame (or the newest
-    /// state: the cloth is at rest when a target is captured); every other command is refused as
-    /// `WrongMode` (it is the controller's).
-    pub fn on_command(&mut self, cmd: &OperatorCommand) -> Result<CommandReply, ModelError> {
+    /// An operator command. `Ping` is always answered; `CaptureTarget` makes the newest frame
+    /// (`newest`: the driver's kept frame, used only if it is the newest taken, else the capture
+    /// is refused as `NotReady`) the model's target, with the wrench of the robot state matching
+    /// that frame (or the newest state: the cloth is at rest when a target is captured); every
+    /// other command is refused as `WrongMode` (it is the controller's).
+    pub fn on_command(
+        &mut self,
+        cmd: &OperatorCommand,
+        newest: Option<(&FrameHeader, &[u8])>,
+    ) -> Result<CommandReply, ModelError> {
         let reply = |ok: bool, reason| CommandReply::new(cmd.seq, ok, 0, reason);
         match CommandKind::from_code(cmd.kind) {
             Some(CommandKind::Ping) => Ok(reply(true, RejectReason::None)),
@@ -383,9 +411,11 @@ impl Node {
                 {
                     return Ok(reply(false, RejectReason::Unsupported));
                 }
-                if self.frame.is_empty() {
+                let Some((pixels, (w, h))) =
+                    newest.and_then(|(hd, px)| self.is_newest(hd, px).map(|size| (px, size)))
+                else {
                     return Ok(reply(false, RejectReason::NotReady));
-                }
+                };
                 let forces = self
                     .frame_stamp_ns
                     .and_then(|t| self.state_at(t))
@@ -397,11 +427,8 @@ impl Node {
                     None if !m.needs_target_forces() => [[0.0; 6]; MAX_ARMS],
                     None => return Ok(reply(false, RejectReason::NotReady)),
                 };
-                let (w, h) = self.frame_size;
-                let frame = std::mem::take(&mut self.frame);
-                let set = self.set_target(w, h, &frame, &forces);
-                self.frame = frame;
-                set.map(|()| reply(true, RejectReason::None))
+                self.set_target(w, h, pixels, &forces)
+                    .map(|()| reply(true, RejectReason::None))
             }
             Some(_) => Ok(reply(false, RejectReason::WrongMode)),
             None => Ok(reply(false, RejectReason::UnknownCode)),
@@ -459,7 +486,7 @@ mod tests {
 
     #[test]
     fn a_frame_is_matched_to_the_state_nearest_its_capture() {
-        let mut n = Node::new(None, NodeConfig::default(), 64 * 48);
+        let mut n: Node = Node::new(None, NodeConfig::default(), 64 * 48);
         for t in [1_000_000, 2_000_000, 3_000_000] {
             n.on_state(&state(t), t);
         }
@@ -475,7 +502,7 @@ mod tests {
 
     #[test]
     fn repeated_unmatched_and_malformed_frames_give_no_correction() {
-        let mut n = Node::new(None, NodeConfig::default(), 64 * 48);
+        let mut n: Node = Node::new(None, NodeConfig::default(), 64 * 48);
         n.on_state(&state(1_000_000), 1_000_000);
         let (h, px) = frame(1, 1_000_000);
         assert!(n.on_frame(&h, &px).expect("ok").is_some());
@@ -496,7 +523,7 @@ mod tests {
 
     #[test]
     fn a_silent_controller_goes_stale_and_its_history_is_dropped() {
-        let mut n = Node::new(None, NodeConfig::default(), 64 * 48);
+        let mut n: Node = Node::new(None, NodeConfig::default(), 64 * 48);
         assert_eq!(n.on_state(&state(5), 0), Some(Liveness::Arrived));
         assert_eq!(n.on_state(&state(6), 1), None);
         assert_eq!(n.poll(50_000_000), None);
@@ -511,27 +538,46 @@ mod tests {
 
     #[test]
     fn commands_without_a_model() {
-        let mut n = Node::new(None, NodeConfig::default(), 64 * 48);
+        let mut n: Node = Node::new(None, NodeConfig::default(), 64 * 48);
         let ping = OperatorCommand::new(CommandKind::Ping, 4);
-        assert_eq!(n.on_command(&ping).expect("reply").accepted, 1);
+        assert_eq!(n.on_command(&ping, None).expect("reply").accepted, 1);
         let capture = OperatorCommand::new(CommandKind::CaptureTarget, 5);
-        let r = n.on_command(&capture).expect("reply");
+        let r = n.on_command(&capture, None).expect("reply");
         assert_eq!((r.accepted, r.reason), (0, RejectReason::NotReady as u32));
+        let (h, px) = frame(1, 10);
+        n.on_frame(&h, &px).expect("ok");
+        let r = n.on_command(&capture, Some((&h, &px))).expect("reply");
+        assert_eq!(
+            (r.accepted, r.reason),
+            (0, RejectReason::NotReady as u32),
+            "no model to capture with"
+        );
         let servo = OperatorCommand::new(CommandKind::Servo, 6);
-        let r = n.on_command(&servo).expect("reply");
+        let r = n.on_command(&servo, None).expect("reply");
         assert_eq!(r.reason, RejectReason::WrongMode as u32);
         assert!(n.target().is_none());
     }
 
     #[test]
     fn features_once_per_new_frame() {
-        let mut n = Node::new(None, NodeConfig::default(), 64 * 48);
-        assert!(n.features().is_none());
+        let mut n: Node = Node::new(None, NodeConfig::default(), 64 * 48);
         let (h, px) = frame(9, 10);
+        assert!(n.features(&h, &px).is_none(), "no frame taken yet");
         n.on_frame(&h, &px).expect("ok");
-        let f = n.features().expect("a new frame");
+        assert_eq!(n.newest_frame(), Some((9, 10)));
+        let (other, _) = frame(8, 10);
+        assert!(n.features(&other, &px).is_none(), "not the newest frame");
+        assert!(
+            n.features(&h, &px[1..]).is_none(),
+            "not the newest frame's size"
+        );
+        let f = n.features(&h, &px).expect("a new frame");
         assert_eq!((f.image_seq, f.image_stamp_ns), (9, 10));
         assert_eq!(f.found, [0, 0], "a uniform frame has no disc");
-        assert!(n.features().is_none(), "asked once");
+        assert!(n.features(&h, &px).is_none(), "asked once");
+        // A repeated frame is not taken: the kept one stays the newest.
+        let (again, _) = frame(10, 10);
+        assert!(n.on_frame(&again, &px).expect("ok").is_none());
+        assert_eq!(n.newest_frame(), Some((9, 10)));
     }
 }

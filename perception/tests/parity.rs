@@ -1,14 +1,21 @@
-//! tract's outputs equal PyTorch's and onnxruntime's within 1e-4, for every committed model.
+//! Each runtime's outputs equal PyTorch's and onnxruntime's within 1e-4, for every committed
+//! model; and the two runtimes agree with each other on frames the fixture does not hold.
 //!
 //! Each `models/<name>/fixture/` holds two images, poses, forces and the outputs that
 //! `training/fixture.py` recorded with PyTorch (the checkpoint) and onnxruntime (encoder + head and
 //! the full graph) at export time.
+//!
+//! The onnxruntime runtime (feature `onnxruntime`) needs its shared library
+//! (`perception::runtime::onnxruntime_library` says where it is looked for; `scripts/test.sh`
+//! installs the wheel into `.venv`). Without it these tests say why and pass, unless
+//! `VSERVO_REQUIRE_ONNXRUNTIME=1`, which makes a missing library a failure.
 
 use std::path::{Path, PathBuf};
 
 use perception::cli_infer::read_png_gray;
-use perception::model::{Definet, LoadOptions};
+use perception::model::{Definet, LoadOptions, ModelError};
 use perception::preprocess::Frame;
+use perception::runtime::Runtime;
 
 const TOL: f64 = 1e-4;
 
@@ -53,19 +60,38 @@ fn max_diff(raw: &[[f32; 6]; 2], want: &[[f64; 6]; 2]) -> f64 {
     m
 }
 
-fn check(dir: &Path) {
+/// The model in `dir` on `runtime`, or `None` (said why) when onnxruntime's library cannot be
+/// had and it is not required.
+fn load(dir: &Path, runtime: Runtime) -> Option<Definet> {
+    let options = LoadOptions {
+        full: true,
+        threads: 1,
+        runtime,
+        ..LoadOptions::default()
+    };
+    match Definet::load(dir, &options) {
+        Ok(n) => Some(n),
+        Err(e @ (ModelError::Library { .. } | ModelError::NotBuilt { .. }))
+            if std::env::var("VSERVO_REQUIRE_ONNXRUNTIME").as_deref() != Ok("1") =>
+        {
+            eprintln!(
+                "skipping the {runtime} parity check: {e} (VSERVO_REQUIRE_ONNXRUNTIME=1 makes this a failure)"
+            );
+            None
+        }
+        Err(e) => panic!("{} on {runtime}: {e}", dir.display()),
+    }
+}
+
+fn check(dir: &Path, runtime: Runtime) {
     let fx: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("fixture/fixture.json")).expect("fixture.json"),
     )
     .expect("fixture.json parses");
-    let mut net = Definet::load(
-        dir,
-        &LoadOptions {
-            full: true,
-            threads: 1,
-        },
-    )
-    .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let Some(mut net) = load(dir, runtime) else {
+        return;
+    };
+    assert_eq!(net.runtime(), runtime);
     let tgt = read_png_gray(&dir.join("fixture/target.png")).expect("target.png");
     let cur = read_png_gray(&dir.join("fixture/current.png")).expect("current.png");
     let poses = rows(&fx, "poses");
@@ -84,7 +110,7 @@ fn check(dir: &Path) {
         let d = max_diff(&split.raw, &rows(&fx, key));
         assert!(
             d < TOL,
-            "{}: tract encoder+head vs {key}: max |diff| {d:e}",
+            "{}: {runtime} encoder+head vs {key}: max |diff| {d:e}",
             dir.display()
         );
     }
@@ -94,7 +120,7 @@ fn check(dir: &Path) {
         let d = max_diff(&full.raw, &rows(&fx, key));
         assert!(
             d < TOL,
-            "{}: tract full vs {key}: max |diff| {d:e}",
+            "{}: {runtime} full vs {key}: max |diff| {d:e}",
             dir.display()
         );
     }
@@ -115,6 +141,84 @@ fn tract_matches_pytorch_and_onnxruntime() {
     let dirs = models();
     assert!(!dirs.is_empty(), "no models/*/fixture/fixture.json found");
     for d in &dirs {
-        check(d);
+        check(d, Runtime::Tract);
+    }
+}
+
+#[test]
+fn the_onnxruntime_runtime_matches_pytorch_and_onnxruntime() {
+    if !Runtime::Onnxruntime.is_built() {
+        eprintln!("skipping: perception was built without the `onnxruntime` feature");
+        return;
+    }
+    for d in &models() {
+        check(d, Runtime::Onnxruntime);
+    }
+}
+
+/// A frame of smooth gradients and a seeded speckle: not one the fixture holds.
+fn frame(width: usize, height: usize, seed: u64) -> Vec<u8> {
+    let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    (0..width * height)
+        .map(|i| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let (u, v) = (i % width, i / width);
+            ((u * 255 / width + v * 128 / height) as u64 / 2 + (x & 63)) as u8
+        })
+        .collect()
+}
+
+#[test]
+fn the_runtimes_agree_on_new_frames() {
+    if !Runtime::Onnxruntime.is_built() {
+        eprintln!("skipping: perception was built without the `onnxruntime` feature");
+        return;
+    }
+    for d in &models() {
+        let Some(mut ort) = load(d, Runtime::Onnxruntime) else {
+            return;
+        };
+        let mut tract = load(d, Runtime::Tract).expect("tract always loads");
+        let (w, h) = (640, 480);
+        let target = frame(w, h, 1);
+        let forces = [
+            [1.0, -2.0, 30.0, 0.1, -0.2, 0.05],
+            [0.5, 1.5, 28.0, -0.1, 0.0, 0.02],
+        ];
+        for net in [&mut tract, &mut ort] {
+            net.set_target_with_forces(&Frame::new(w, h, &target), &forces)
+                .expect("target");
+        }
+        let poses = [
+            [0.4, 0.2, 0.3, 3.1, 0.0, 0.1],
+            [0.4, -0.2, 0.3, 3.1, 0.0, -0.1],
+        ];
+        for seed in 2..6 {
+            let px = frame(w, h, seed);
+            let f = Frame::new(w, h, &px);
+            let a = tract.infer(&f, &poses, &forces).expect("tract");
+            let b = ort.infer(&f, &poses, &forces).expect("onnxruntime");
+            let fa = tract.infer_full(&f, &poses, &forces).expect("tract full");
+            let fb = ort
+                .infer_full(&f, &poses, &forces)
+                .expect("onnxruntime full");
+            for (x, y, what) in [
+                (&a, &b, "split"),
+                (&fa, &fb, "full"),
+                (&a, &fb, "split/full"),
+            ] {
+                let mut m = 0.0f32;
+                for (p, q) in x.raw.iter().flatten().zip(y.raw.iter().flatten()) {
+                    m = m.max((p - q).abs());
+                }
+                assert!(
+                    f64::from(m) < TOL,
+                    "{} frame {seed}, {what}: tract and onnxruntime differ by {m:e}",
+                    d.display()
+                );
+            }
+        }
     }
 }

@@ -6,7 +6,13 @@
 //! - the same from a 640x480 camera frame (adds crop and area resize);
 //! - tract on `full.onnx` (both branches every frame), for comparison;
 //! - onnxruntime (PyPI, from `.venv`) on the same per-frame work and the full graph, run as a
-//!   subprocess (`training/ort_bench.py`) in the same invocation.
+//!   subprocess (`training/ort_bench.py`) in the same invocation: the reference;
+//! - in a build with the `onnxruntime` feature, perception's second runtime (onnxruntime's
+//!   library in this process, through `ort`) on exactly tract's work: `onnxruntime_in_process`.
+//!
+//! `--profile` adds where the time goes: tract's per-operator times of the encoder and the head
+//! (`perception::runtime::tract::profile`) beside onnxruntime's own profiler's (the
+//! `--profile` of `training/ort_bench.py`), per operator kind.
 //!
 //! Both runtimes always run on the same thread count: once on 1 thread, and again on `--threads`
 //! when it is more (tract's multithreaded matrix products are perception's `multithread`
@@ -15,7 +21,8 @@
 //! `--json FILE` writes `{"threads", "tract": {"per_frame", "per_frame_camera", "full"},
 //! "onnxruntime": {"per_frame", "full"}, "ratio_p50", "runs": [...]}` with `p50_ms`, `p99_ms`,
 //! `mean_ms`, `n` each: the top level is the `--threads` run, `runs` holds every thread count
-//! (same shape); `ratio_p50` is tract / onnxruntime per-frame p50.
+//! (same shape); `ratio_p50` is tract / onnxruntime per-frame p50 (the headline), and
+//! `ratio_p50_in_process` tract / the in-process onnxruntime runtime.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -25,6 +32,7 @@ use anyhow::{Context, bail};
 use clap::Args as ClapArgs;
 use perception::model::{Definet, LoadOptions};
 use perception::preprocess::Frame;
+use perception::runtime::Runtime;
 use serde_json::{Value, json};
 
 /// Budget of one frame at 60 fps.
@@ -53,6 +61,13 @@ pub struct Args {
     /// Skip the onnxruntime side.
     #[arg(long)]
     pub no_ort: bool,
+    /// onnxruntime's shared library for the in-process runtime (default: as perception looks
+    /// for it, the wheel in `.venv` among others).
+    #[arg(long)]
+    pub onnxruntime_library: Option<PathBuf>,
+    /// Also time each operator kind: tract's per-node times and onnxruntime's profiler.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 fn stats(mut ns: Vec<u64>) -> Value {
@@ -93,7 +108,7 @@ fn noise(w: usize, h: usize, seed: u64) -> Vec<u8> {
         .collect()
 }
 
-fn ort(args: &Args, threads: usize) -> anyhow::Result<Value> {
+fn ort(args: &Args, threads: usize, profile: bool) -> anyhow::Result<Value> {
     let script = PathBuf::from("training/ort_bench.py");
     if !args.python.exists() || !script.exists() {
         bail!(
@@ -109,6 +124,7 @@ fn ort(args: &Args, threads: usize) -> anyhow::Result<Value> {
         .args(["--threads", &threads.to_string()])
         .args(["--iters", &args.iters.to_string()])
         .args(["--warmup", &args.warmup.to_string()])
+        .args(profile.then_some("--profile"))
         .env("OMP_NUM_THREADS", threads.to_string())
         .output()
         .with_context(|| format!("running {}", args.python.display()))?;
@@ -122,17 +138,23 @@ fn ort(args: &Args, threads: usize) -> anyhow::Result<Value> {
     serde_json::from_slice(&out.stdout).context("training/ort_bench.py printed no JSON")
 }
 
-/// Both runtimes at one thread count: `{"threads", "tract": {...}, "onnxruntime": {...},
-/// "ratio_p50"}`, and the id of the model that tract ran.
-fn at_threads(args: &Args, threads: usize) -> anyhow::Result<(Value, u64)> {
+/// One runtime of perception on the per-frame work, from the camera frame, and the full graph:
+/// `{"per_frame", "per_frame_camera", "full"}`, and the model's id.
+fn perception_runtime(
+    args: &Args,
+    threads: usize,
+    runtime: Runtime,
+) -> anyhow::Result<(Value, u64)> {
     let mut net = Definet::load(
         &args.model,
         &LoadOptions {
             full: true,
             threads,
+            runtime,
+            onnxruntime_library: args.onnxruntime_library.clone(),
         },
     )
-    .with_context(|| format!("--model {}", args.model.display()))?;
+    .with_context(|| format!("--model {} on {runtime}", args.model.display()))?;
     let [_, _, h, w] = net.spec().image.shape;
     let p = net.spec().preprocess.clone();
     let target = noise(w, h, 1);
@@ -159,25 +181,75 @@ fn at_threads(args: &Args, threads: usize) -> anyhow::Result<(Value, u64)> {
     } else {
         Value::Null
     };
-    let ort = if args.no_ort {
-        Value::Null
-    } else {
-        ort(args, threads)?
-    };
-    let ratio = match (
-        per_frame["p50_ms"].as_f64(),
-        ort["per_frame"]["p50_ms"].as_f64(),
+    Ok((
+        json!({"per_frame": per_frame, "per_frame_camera": per_frame_camera, "full": full}),
+        net.model_id(),
+    ))
+}
+
+fn ratio(a: &Value, b: &Value) -> Value {
+    match (
+        a["per_frame"]["p50_ms"].as_f64(),
+        b["per_frame"]["p50_ms"].as_f64(),
     ) {
         (Some(t), Some(o)) if o > 0.0 => json!(t / o),
         _ => Value::Null,
+    }
+}
+
+/// Every runtime at one thread count: `{"threads", "tract": {...}, "onnxruntime": {...},
+/// "onnxruntime_in_process": {...}, "ratio_p50", "ratio_p50_in_process"}`, and the id of the
+/// model that tract ran.
+fn at_threads(args: &Args, threads: usize) -> anyhow::Result<(Value, u64)> {
+    let (tract, id) = perception_runtime(args, threads, Runtime::Tract)?;
+    let in_process = if Runtime::Onnxruntime.is_built() && !args.no_ort {
+        perception_runtime(args, threads, Runtime::Onnxruntime)?.0
+    } else {
+        Value::Null
+    };
+    let ort = if args.no_ort {
+        Value::Null
+    } else {
+        ort(args, threads, args.profile && threads == 1)?
     };
     let report = json!({
         "threads": threads,
-        "tract": {"per_frame": per_frame, "per_frame_camera": per_frame_camera, "full": full},
+        "ratio_p50": ratio(&tract, &ort),
+        "ratio_p50_in_process": ratio(&tract, &in_process),
+        "tract": tract,
         "onnxruntime": ort,
-        "ratio_p50": ratio,
+        "onnxruntime_in_process": in_process,
     });
-    Ok((report, net.model_id()))
+    Ok((report, id))
+}
+
+/// tract's per-operator profile, `[{"graph", "op", "nodes", "mean_us"}]`.
+fn tract_profile(args: &Args) -> anyhow::Result<Value> {
+    let ops = perception::runtime::tract::profile(&args.model, args.iters)
+        .with_context(|| format!("profiling --model {}", args.model.display()))?;
+    Ok(ops
+        .iter()
+        .map(|o| json!({"graph": o.graph, "op": o.op, "nodes": o.nodes, "mean_us": o.mean_us}))
+        .collect())
+}
+
+fn print_profile(name: &str, ops: &Value) {
+    let Some(ops) = ops.as_array() else {
+        return;
+    };
+    let total: f64 = ops.iter().filter_map(|o| o["mean_us"].as_f64()).sum();
+    println!("{name}: {total:.0} us per run of encoder + head, by operator");
+    for o in ops.iter().take(12) {
+        let us = o["mean_us"].as_f64().unwrap_or(0.0);
+        println!(
+            "  {:<8} {:<28} {:>3} nodes {:>9.1} us {:>5.1} %",
+            o["graph"].as_str().unwrap_or(""),
+            o["op"].as_str().unwrap_or(""),
+            o["nodes"],
+            us,
+            100.0 * us / total.max(1e-9)
+        );
+    }
 }
 
 fn print_table(r: &Value) {
@@ -200,6 +272,18 @@ fn print_table(r: &Value) {
             &r["onnxruntime"]["per_frame"],
         ),
         ("onnxruntime full graph", &r["onnxruntime"]["full"]),
+        (
+            "onnxruntime in process, per frame",
+            &r["onnxruntime_in_process"]["per_frame"],
+        ),
+        (
+            "onnxruntime in process, from 640x480",
+            &r["onnxruntime_in_process"]["per_frame_camera"],
+        ),
+        (
+            "onnxruntime in process, full graph",
+            &r["onnxruntime_in_process"]["full"],
+        ),
     ];
     for (name, v) in rows {
         if let (Some(a), Some(b), Some(c)) = (
@@ -212,6 +296,9 @@ fn print_table(r: &Value) {
     }
     if let Some(x) = r["ratio_p50"].as_f64() {
         println!("tract / onnxruntime per-frame p50: {x:.2}");
+    }
+    if let Some(x) = r["ratio_p50_in_process"].as_f64() {
+        println!("tract / onnxruntime in process per-frame p50: {x:.2}");
     }
 }
 
@@ -236,14 +323,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         runs.push(at_threads(&args, args.threads)?.0);
     }
     let main = runs.last().cloned().unwrap_or(Value::Null);
+    let profile = if args.profile {
+        json!({"tract": tract_profile(&args)?, "onnxruntime": runs[0]["onnxruntime"]["ops"]})
+    } else {
+        Value::Null
+    };
     let report = json!({
         "model": args.model.display().to_string(),
         "model_id": model_id,
         "threads": main["threads"],
         "tract": main["tract"],
         "onnxruntime": main["onnxruntime"],
+        "onnxruntime_in_process": main["onnxruntime_in_process"],
+        "onnxruntime_library": perception::onnxruntime_loaded().map(|(p, _)| p.display().to_string()),
         "ratio_p50": main["ratio_p50"],
+        "ratio_p50_in_process": main["ratio_p50_in_process"],
         "runs": runs,
+        "profile": profile,
     });
     println!(
         "model {} ({}), {} frames after {} warm-up, each runtime on the same thread count",
@@ -264,6 +360,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!(
             "tract per-frame p99 on 1 thread {p99:.3} ms: {verdict} the 60 fps budget of {FRAME_BUDGET_MS:.1} ms"
         );
+    }
+    if args.profile {
+        print_profile("tract, 1 thread", &report["profile"]["tract"]);
+        print_profile("onnxruntime, 1 thread", &report["profile"]["onnxruntime"]);
     }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")

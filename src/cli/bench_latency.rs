@@ -31,9 +31,17 @@ pub struct Args {
     /// Model folder (default: the shipped model).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// perception's tract threads.
+    /// perception's network threads.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// perception's network runtime: `tract` (shipped) or `onnxruntime` (binaries built with the
+    /// `onnxruntime` feature; its library as perception looks for it, or
+    /// `--onnxruntime-library`).
+    #[arg(long, default_value = "tract")]
+    pub runtime: String,
+    /// onnxruntime's shared library, passed to perception.
+    #[arg(long)]
+    pub onnxruntime_library: Option<PathBuf>,
     /// Directory of the sim-world, rt-controller and perception binaries (default: beside this one).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
@@ -79,6 +87,8 @@ struct Report {
     seconds: f64,
     model: String,
     threads: usize,
+    /// The network's runtime, as perception reported it.
+    runtime: String,
     corrections_published: u64,
     corrections_applied: u64,
     stages: Stages,
@@ -174,19 +184,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &work.join("rt-controller.log"),
     )?;
     let threads = args.threads.to_string();
+    let model_arg = model.to_string_lossy();
+    let perception_json_arg = perception_json.to_string_lossy();
+    let mut perception_args = vec![
+        "run",
+        "--prefix",
+        &prefix,
+        "--model",
+        &model_arg,
+        "--threads",
+        &threads,
+        "--runtime",
+        &args.runtime,
+        "--json",
+        &perception_json_arg,
+    ];
+    let library = args
+        .onnxruntime_library
+        .as_ref()
+        .map(|p| p.to_string_lossy().into_owned());
+    if let Some(l) = &library {
+        perception_args.extend(["--onnxruntime-library", l.as_str()]);
+    }
     let mut perception = Managed::spawn(
         &perception_exe,
-        &[
-            "run",
-            "--prefix",
-            &prefix,
-            "--model",
-            &model.to_string_lossy(),
-            "--threads",
-            &threads,
-            "--json",
-            &perception_json.to_string_lossy(),
-        ],
+        &perception_args,
         &work.join("perception.log"),
     )?;
     let up = Duration::from_secs(30);
@@ -263,6 +285,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seconds: args.seconds,
         model: model.display().to_string(),
         threads: args.threads,
+        runtime: p["runtime"].as_str().unwrap_or("none").to_string(),
         corrections_published: p["timed"].as_u64().unwrap_or(0),
         corrections_applied: applied,
         stages,
@@ -270,8 +293,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         goal_met: whole.p99_us < GOAL_US,
     };
     println!(
-        "{} corrections published, {} applied in {} s",
-        report.corrections_published, report.corrections_applied, args.seconds
+        "{} corrections published, {} applied in {} s; network on {}, {} thread(s)",
+        report.corrections_published,
+        report.corrections_applied,
+        args.seconds,
+        report.runtime,
+        args.threads
     );
     println!("stage                       p50 ms    p99 ms    max ms");
     for (name, st) in report.stages.rows() {
