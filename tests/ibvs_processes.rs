@@ -5,25 +5,12 @@
 
 mod common;
 
-use common::cell::{Seat, fast_ibvs_config, start_cell};
+use common::cell::{Seat, fast_ibvs_config, offset, planar_mm, start_cell};
 use common::unique_prefix;
-use hal::kinematics::pose_delta;
 use ipc_types::{CommandKind, ControllerMode, Pose, ServoLaw};
 use std::time::{Duration, Instant};
 
 const UP: Duration = Duration::from_secs(30);
-
-fn offset(p: &Pose, dx_mm: f64, dy_mm: f64) -> Pose {
-    let mut q = *p;
-    q.pos_m[0] += dx_mm * 1e-3;
-    q.pos_m[1] += dy_mm * 1e-3;
-    q
-}
-
-fn planar_mm(a: &Pose, b: &Pose) -> f64 {
-    let d = pose_delta(a, b);
-    d[0].hypot(d[1]) * 1e3
-}
 
 #[test]
 fn ibvs_servos_both_arms_on_perceptions_image_features_to_their_goals() {

@@ -6,9 +6,8 @@
 
 mod common;
 
-use common::cell::{Seat, fast_ibvs_config, start_cell};
+use common::cell::{Seat, fast_ibvs_config, offset, planar_mm, start_cell};
 use common::{ctl, text, unique_prefix};
-use hal::kinematics::pose_delta;
 use ipc_types::{ControllerMode, Pose};
 use std::time::{Duration, Instant};
 
@@ -33,9 +32,7 @@ fn ctl_ok(prefix: &str, args: &[&str]) {
 
 /// `p` moved by (dx, dy) mm, as `ctl`'s goal argument: x,y,z mm then rx,ry,rz deg.
 fn goal_arg(p: &Pose, dx_mm: f64, dy_mm: f64) -> (Pose, String) {
-    let mut g = *p;
-    g.pos_m[0] += dx_mm * 1e-3;
-    g.pos_m[1] += dy_mm * 1e-3;
+    let g = offset(p, dx_mm, dy_mm);
     let v = [
         g.pos_m[0] * 1e3,
         g.pos_m[1] * 1e3,
@@ -46,11 +43,6 @@ fn goal_arg(p: &Pose, dx_mm: f64, dy_mm: f64) -> (Pose, String) {
     ];
     let s = v.map(|x| format!("{x:.9}")).join(",");
     (g, s)
-}
-
-fn planar_mm(a: &Pose, b: &Pose) -> f64 {
-    let d = pose_delta(a, b);
-    d[0].hypot(d[1]) * 1e3
 }
 
 /// Waits until arm A's true flange is within `tol_mm` of `goal`; the time it took.

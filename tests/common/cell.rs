@@ -304,3 +304,17 @@ impl Seat {
         node::publish(&self.correction_tx, c).unwrap();
     }
 }
+
+/// `p` moved by (`dx_mm`, `dy_mm`) in its base frame's x and y.
+pub fn offset(p: &ipc_types::Pose, dx_mm: f64, dy_mm: f64) -> ipc_types::Pose {
+    let mut q = *p;
+    q.pos_m[0] += dx_mm * 1e-3;
+    q.pos_m[1] += dy_mm * 1e-3;
+    q
+}
+
+/// The distance of `a` from `b` in the x-y plane, mm.
+pub fn planar_mm(a: &ipc_types::Pose, b: &ipc_types::Pose) -> f64 {
+    let d = hal::kinematics::pose_delta(a, b);
+    d[0].hypot(d[1]) * 1e3
+}

@@ -216,7 +216,7 @@ pub struct OpCost {
 }
 
 /// tract's own per-node timing of the shipped per-frame graphs: `encoder.onnx` and `head.onnx`
-/// of `dir`, planned as [`TractGraph::load`] plans them (single-threaded), run `iters` times on
+/// of `dir`, loaded as perception loads them (`TractGraph::load`, single-threaded), run `iters` times on
 /// zero inputs after `iters / 10 + 1` untimed runs, each node timed around tract's `eval` (the
 /// way `tract --profile` does). Returns the operators by graph, the costliest first.
 ///
@@ -239,25 +239,17 @@ pub fn profile(dir: &Path, iters: usize) -> Result<Vec<OpCost>, ModelError> {
         ("encoder", crate::model::ENCODER_FILE),
         ("head", crate::model::HEAD_FILE),
     ] {
-        let file = dir.join(file);
-        let sig = Signature::of(graph, &spec);
-        let plan = prepare(&file, load_onnx(&file)?, &sig, &RunOptions::default())?;
-        let mut state = plan.spawn().map_err(|e| plan_err(&file, e))?;
-        let inputs: Vec<Arc<Tensor>> = sig
-            .inputs
-            .iter()
-            .map(|(_, s)| Tensor::zero::<f32>(s).map(Arc::new))
-            .collect::<TractResult<_>>()
-            .map_err(|e| plan_err(&file, e))?;
+        let mut g = TractGraph::load(&dir.join(file), graph, &Signature::of(graph, &spec), 1)?;
         let mut per_node: BTreeMap<usize, Duration> = BTreeMap::new();
         let warmup = iters / 10 + 1;
         for i in 0..warmup + iters {
-            let values = inputs
+            let values = g
+                .inputs
                 .iter()
                 .map(|t| TValue::from_const(t.clone()))
                 .collect();
             let timed = i >= warmup;
-            state
+            g.state
                 .run_plan_with_eval(values, |ctx, op_state, node, input| {
                     let t = Instant::now();
                     let r = eval(ctx, op_state, node, input);
@@ -272,7 +264,7 @@ pub fn profile(dir: &Path, iters: usize) -> Result<Vec<OpCost>, ModelError> {
                     source,
                 })?;
         }
-        let model = state.model();
+        let model = g.state.model();
         let mut by_op: BTreeMap<String, (usize, Duration)> = BTreeMap::new();
         for (id, d) in per_node {
             let e = by_op
