@@ -642,9 +642,10 @@ pub struct EthercatBackend {
     /// drives (13 and 14 for two arms, 7 for one).
     #[serde(default)]
     pub ft_positions: Option<Vec<u16>>,
-    /// `[vendor id, product code]` every drive must report; absent: the simulator's.
+    /// The drives: identity, PDO mapping and start-up SDOs (`[hal.ethercat.drive]`, as
+    /// `vservo ethercat esi` prints it); absent: the simulator's drive and `hal`'s layout.
     #[serde(default)]
-    pub drive_identity: Option<[u32; 2]>,
+    pub drive: Option<EthercatDrive>,
     /// `[vendor id, product code]` every sensor must report; absent: the simulator's.
     #[serde(default)]
     pub ft_identity: Option<[u32; 2]>,
@@ -681,7 +682,148 @@ fn default_receive_timeout_us() -> f64 {
     500.0
 }
 
+/// `[hal.ethercat.drive]`: what every drive of the line is and carries
+/// (`hal::ethercat::profile`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EthercatDrive {
+    pub vendor_id: u32,
+    pub product_code: u32,
+    /// Accepted revisions `[min, max]`, inclusive; absent: any.
+    #[serde(default)]
+    pub revision: Option<[u32; 2]>,
+    /// The RxPDOs (master to drive) assigned to SM2, in order.
+    pub rxpdo: Vec<EthercatPdo>,
+    /// The TxPDOs (drive to master) assigned to SM3, in order.
+    pub txpdo: Vec<EthercatPdo>,
+    /// Written in PRE-OP before the mapping, in order, each read back.
+    #[serde(default)]
+    pub startup_sdos: Vec<EthercatSdo>,
+}
+
+/// One PDO of `[hal.ethercat.drive]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EthercatPdo {
+    /// Mapping object (0x1600.. or 0x1A00..).
+    pub index: u16,
+    /// The device fixes this PDO's mapping: assigned and checked, not written.
+    #[serde(default)]
+    pub fixed: bool,
+    /// `"0xIIII:S:BITS"`, `"0xIIII:S"` (a CiA 402 drive object) or `"pad:BITS"`.
+    pub entries: Vec<String>,
+}
+
+/// One start-up SDO of `[hal.ethercat.drive]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EthercatSdo {
+    /// `"0xIIII:S"`.
+    pub object: String,
+    /// `i8`, `u8`, `i16`, `u16`, `i32`, `u32`, `i64` or `u64`.
+    #[serde(rename = "type")]
+    pub type_name: String,
+    pub value: i64,
+}
+
+impl EthercatDrive {
+    /// The drive profile, every value checked; errors name the key (`file`'s).
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] naming the key, its value and what was expected.
+    pub fn profile(&self, file: &str) -> Result<hal::ethercat::DriveProfile, ConfigError> {
+        use hal::canopen::od::PdoMapping;
+        use hal::ethercat::profile::{
+            ConfiguredPdo, DriveProfile, StartupSdo, parse_entry, parse_object,
+        };
+        let key = "hal.ethercat.drive";
+        let bad = |path: String, value: String, expected: String| ConfigError::OutOfRange {
+            file: file.to_owned(),
+            path,
+            value,
+            expected,
+        };
+        let revisions = match self.revision {
+            Some([lo, hi]) if lo > hi => {
+                return Err(bad(
+                    format!("{key}.revision"),
+                    format!("[{lo:#x}, {hi:#x}]"),
+                    "[min, max] with min <= max".to_owned(),
+                ));
+            }
+            Some([lo, hi]) => (lo, hi),
+            None => (0, u32::MAX),
+        };
+        let pdos = |name: &str, list: &[EthercatPdo]| -> Result<Vec<ConfiguredPdo>, ConfigError> {
+            if list.is_empty() || list.len() > hal::canopen::od::MAX_ASSIGNED {
+                return Err(bad(
+                    format!("{key}.{name}"),
+                    format!("{} PDOs", list.len()),
+                    format!("1..={} PDOs", hal::canopen::od::MAX_ASSIGNED),
+                ));
+            }
+            let mut out = Vec::new();
+            for (k, p) in list.iter().enumerate() {
+                let mut mapping = PdoMapping::default();
+                for (n, text) in p.entries.iter().enumerate() {
+                    let path = format!("{key}.{name}[{k}].entries[{n}]");
+                    let e = parse_entry(text)
+                        .map_err(|e| bad(path.clone(), format!("{text:?}"), e.to_string()))?;
+                    mapping
+                        .push(e)
+                        .map_err(|e| bad(path, format!("{text:?}"), e.to_string()))?;
+                }
+                out.push(ConfiguredPdo {
+                    index: p.index,
+                    fixed: p.fixed,
+                    mapping,
+                });
+            }
+            Ok(out)
+        };
+        let mut startup = Vec::new();
+        for (k, w) in self.startup_sdos.iter().enumerate() {
+            let path = format!("{key}.startup_sdos[{k}]");
+            let object = parse_object(&w.object).map_err(|e| {
+                bad(format!("{path}.object"), format!("{:?}", w.object), e.to_string())
+            })?;
+            let sdo = StartupSdo::typed(object, &w.type_name, i128::from(w.value))
+                .map_err(|e| bad(path, format!("{} {}", w.type_name, w.value), e.to_string()))?;
+            startup.push(sdo);
+        }
+        let profile = DriveProfile {
+            identity: hal::ethercat::SlaveIdentity {
+                vendor_id: self.vendor_id,
+                product_code: self.product_code,
+            },
+            revisions,
+            rxpdos: pdos("rxpdo", &self.rxpdo)?,
+            txpdos: pdos("txpdo", &self.txpdo)?,
+            startup,
+        };
+        profile.codec().map_err(|e| {
+            bad(
+                format!("{key}.rxpdo / {key}.txpdo"),
+                "the mapping".to_owned(),
+                format!("a mapping of the controller's CiA 402 objects: {e}"),
+            )
+        })?;
+        Ok(profile)
+    }
+}
+
 impl EthercatBackend {
+    /// The drive profile of the line (`[hal.ethercat.drive]`, or the simulator's).
+    ///
+    /// # Errors
+    /// As [`EthercatDrive::profile`].
+    pub fn drive_profile(&self, file: &str) -> Result<hal::ethercat::DriveProfile, ConfigError> {
+        match &self.drive {
+            Some(d) => d.profile(file),
+            None => Ok(hal::ethercat::DriveProfile::sim()),
+        }
+    }
+
     /// The drive positions of `arms` arms, defaults filled in (the slots of arms beyond
     /// `arms` stay 0).
     pub fn drive_positions(&self, arms: usize) -> [[u16; NUM_JOINTS]; MAX_ARMS] {
@@ -1238,6 +1380,7 @@ impl Config {
             }
             seen[i] = Some(path);
         }
+        e.drive_profile(c.file)?;
         c.positive(
             "hal.ethercat.counts_per_rev",
             e.counts_per_rev,
@@ -2004,6 +2147,92 @@ mod tests {
         sim_text().replace("backend = \"sim\"", "backend = \"ethercat\"")
             + "\n[hal.ethercat]\n"
             + section
+    }
+
+    const VENDOR_DRIVE: &str = r#"interface = "ecm0"
+
+[hal.ethercat.drive]
+vendor_id = 0x00000002
+product_code = 0x1c213052
+revision = [0x00100000, 0x0010ffff]
+rxpdo = [
+  { index = 0x1600, entries = ["0x6060:0", "pad:8", "0x6040:0:16"] },
+  { index = 0x1601, fixed = true, entries = ["0x60ff:0:32"] },
+]
+txpdo = [
+  { index = 0x1a00, entries = ["0x6041:0", "0x6064:0", "0x606c:0", "0x6077:0", "0x6061:0", "pad:8", "0x603f:0", "0x60fd:0:32"] },
+]
+startup_sdos = [
+  { object = "0x6060:0", type = "i8", value = 9 },
+  { object = "0x6065:0", type = "u32", value = 0x10000 },
+]
+"#;
+
+    #[test]
+    fn a_drive_section_gives_the_profile_the_master_writes() {
+        let c = Config::parse(&ethercat_text(VENDOR_DRIVE), "test.toml").expect("valid");
+        let p = c
+            .hal
+            .ethercat
+            .as_ref()
+            .expect("section")
+            .drive_profile("test.toml")
+            .expect("profile");
+        assert_eq!(p.identity.vendor_id, 2);
+        assert_eq!(p.identity.product_code, 0x1c21_3052);
+        assert_eq!(p.revisions, (0x0010_0000, 0x0010_ffff));
+        assert_eq!(p.rxpdos.len(), 2);
+        assert!(p.rxpdos[1].fixed && !p.rxpdos[0].fixed);
+        assert_eq!(p.startup[1].data, vec![0, 0, 1, 0]);
+        let codec = p.codec().expect("complete");
+        assert_eq!((codec.output_bytes, codec.input_bytes), (8, 20));
+        assert_eq!(codec.offset(0x6040), Some(2));
+        assert_eq!(codec.offset(0x60FF), Some(4));
+        // Absent: the simulator's drive.
+        let c = Config::parse(&ethercat_text("interface = \"ecm0\"\n"), "test.toml").expect("valid");
+        let e = c.hal.ethercat.as_ref().expect("section");
+        assert_eq!(
+            e.drive_profile("x").expect("default"),
+            hal::ethercat::DriveProfile::sim()
+        );
+    }
+
+    #[test]
+    fn a_wrong_drive_section_names_the_key_value_and_what_was_expected() {
+        let cases = [
+            (
+                "\"0x6040:0:16\"]",
+                "\"0x6040:x:16\"]",
+                "hal.ethercat.drive.rxpdo[0].entries[2]` = \"0x6040:x:16\"",
+            ),
+            (
+                "\"0x603f:0\", \"0x60fd",
+                "\"0x60fd",
+                "lacks 0x603f error code",
+            ),
+            (
+                "type = \"i8\", value = 9",
+                "type = \"i8\", value = 900",
+                "hal.ethercat.drive.startup_sdos[0]` = i8 900",
+            ),
+            (
+                "object = \"0x6065:0\"",
+                "object = \"6065:0\"",
+                "hal.ethercat.drive.startup_sdos[1].object` = \"6065:0\"",
+            ),
+            (
+                "0x0010ffff]",
+                "0x000fffff]",
+                "hal.ethercat.drive.revision` = [0x100000, 0xfffff]",
+            ),
+            ("index = 0x1601", "index = 0x1a01", "RxPDO 0x1a01 is not a mapping object"),
+            ("\"0x6041:0\"", "\"0x6041:0\", \"0x6041:0\"", "mapped twice"),
+        ];
+        for (from, to, why) in cases {
+            assert!(VENDOR_DRIVE.contains(from), "{from}");
+            let e = err_of(&ethercat_text(&VENDOR_DRIVE.replacen(from, to, 1)));
+            assert!(e.contains(why) && e.contains("test.toml"), "{why}: {e}");
+        }
     }
 
     #[test]

@@ -284,15 +284,19 @@ mod ethercat {
         arms: usize,
         ft_on_can: bool,
     ) -> Result<EthercatBus, EthercatError> {
+        // Validated with the configuration; a failure here is the same message again.
+        let drive = e
+            .drive_profile("the configuration")
+            .map_err(|err| EthercatError::Profile(err.to_string()))?;
         EthercatBus::open(MasterConfig {
             interface: e.interface.clone(),
             layout: Layout {
                 arms,
                 drive_positions: e.drive_positions(arms),
                 ft_positions: (!ft_on_can).then(|| e.ft_positions(arms)),
-                drive_identity: identity(e.drive_identity, SlaveIdentity::SIM_DRIVE),
                 ft_identity: identity(e.ft_identity, SlaveIdentity::SIM_FT),
             },
+            drive,
             scaling: Scaling {
                 counts_per_rev: e.counts_per_rev,
                 counts_per_force: e.ft_counts_per_force,

@@ -11,10 +11,10 @@
 //!   power-on mapping differs from `hal::ethercat`'s layout and takes it to SAFE-OP.
 
 use ethercat_soem_ctx::{Ctx, ErrType};
-use hal::canopen::od::{ObjectAddr, PdoKind, PdoMapping};
+use hal::canopen::od::{ObjectAddr, PdoMapping};
 use hal::canopen::sdo::{AbortCode, Progress, SdoClient, SdoError};
 use hal::ethercat::coe::{self, CoeService};
-use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, Scaling, SlaveIdentity};
+use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, DriveCodec, Scaling, SlaveIdentity};
 use sim_hal::ethercat::esc::{al, al_code};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use sim_hal::ethercat::socket::RawSocket;
@@ -234,15 +234,16 @@ fn drives_that_boot_with_another_mapping_are_remapped_by_the_master_and_reach_op
         let seg = lock(&emulator.segment);
         for s in seg.slaves() {
             let od = s.coe().expect("CoE").od();
-            assert!(!od.is_image_layout(PdoKind::Tx), "boots with its own TxPDO");
+            assert_ne!(od.codec(), Some(DriveCodec::sim()), "boots with its own PDOs");
         }
     }
     let bus = open_drives_only(&ns).expect("the master remaps every drive over CoE");
     let seg = lock(&emulator.segment);
     for (k, s) in seg.slaves().iter().enumerate() {
         let od = s.coe().expect("CoE").od();
-        assert!(
-            od.is_image_layout(PdoKind::Tx) && od.is_image_layout(PdoKind::Rx),
+        assert_eq!(
+            od.codec(),
+            Some(DriveCodec::sim()),
             "drive {} holds hal's mapping",
             k + 1
         );
@@ -488,9 +489,10 @@ fn a_drive_with_a_vendor_mapping_is_remapped_by_sdo_and_then_goes_to_safe_op() {
         line.upload(&mut c, 0x1A00, 3).expect("torque"),
         0x6077_0010u32.to_le_bytes()
     );
-    // Process data sync managers of the hal layout: SAFE-OP is refused, the mapping differs.
+    // Sync managers of the vendor's RxPDO (6 bytes) and hal's TxPDO (14): SAFE-OP is
+    // refused, the TxPDO mapping is 10 bytes.
     let mut sms = Vec::new();
-    for (start, len, control) in [(0x1000u16, 8u16, 0x64u8), (0x1100, 14, 0x20)] {
+    for (start, len, control) in [(0x1000u16, 6u16, 0x64u8), (0x1100, 14, 0x20)] {
         sms.extend_from_slice(&start.to_le_bytes());
         sms.extend_from_slice(&len.to_le_bytes());
         sms.extend_from_slice(&[control, 0, 1, 0]);
@@ -517,7 +519,7 @@ fn a_drive_with_a_vendor_mapping_is_remapped_by_sdo_and_then_goes_to_safe_op() {
     }
     assert_eq!(line.upload(&mut c, 0x1A00, 0).expect("count"), [6]);
     let od = line.seg.slaves()[0].coe().expect("CoE").od();
-    assert!(od.is_image_layout(PdoKind::Tx));
+    assert_eq!(od.codec().map(|c| c.input_bytes), Some(14));
     line.al_request(al::SAFE_OP);
     assert_eq!(
         line.al_status(),

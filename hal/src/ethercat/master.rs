@@ -4,18 +4,22 @@
 //! loop starts, and refuses, with the slave's position and what was expected, anything that
 //! is not the configured cell:
 //! 1. `ecx_init` on the interface, `ecx_config_init` (enumeration, station addresses, SII);
-//! 2. the slave count and each slave's vendor id and product code against [`Layout`];
-//! 3. in PRE-OP, each drive that speaks CoE gets the layout's PDO mapping and assignment
-//!    written over SDO (CiA 301's sequence: assignment count 0, mapping count 0, the entries,
-//!    the mapping count, the assignment, its count) and read back: a drive boots with its own
-//!    default mapping, which need not be the controller's. An abort or a read-back that differs
-//!    stops start-up naming the slave, the object, what was written and what came back;
+//! 2. the slave count and each slave's vendor id and product code against [`Layout`] and
+//!    [`MasterConfig::drive`], each drive's revision against the profile's range;
+//! 3. in PRE-OP, each drive that speaks CoE gets the profile's start-up SDOs written and read
+//!    back, then its PDO assignment and mapping (CiA 301's sequence: assignment count 0, for
+//!    each writable PDO mapping count 0, the entries, the mapping count; the assignment
+//!    entries, their count), every written object read back, and each fixed PDO's mapping
+//!    read and compared: a drive boots with its own default mapping, which need not be the
+//!    controller's. An abort or a read-back that differs stops start-up naming the slave, the
+//!    object, what was written and what came back;
 //! 4. `ecx_config_map_group` (PDO sizes from the CoE objects, or the SII of a slave without a
-//!    mailbox, sync managers, FMMUs) and each slave's mapped sizes against the layout of
-//!    [`super`];
+//!    mailbox, sync managers, FMMUs) and each slave's mapped sizes against the profile's
+//!    PDOs ([`super::profile::DriveCodec`]);
 //! 5. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
 //!
-//! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map, sends one
+//! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map (at the codec's
+//! offsets, so any order of the objects works), sends one
 //! process-data frame (one LRW), waits for it up to [`MasterConfig::receive_timeout`], checks
 //! the working counter and reads the TxPDOs back into [`BusInputs`].
 //!
@@ -42,13 +46,9 @@
 //! # Licence
 //! SOEM is GPL-2.0-only: a binary built with this feature and distributed is GPL-2.0.
 
-use super::{
-    DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, Pdo, Scaling,
-    SlaveIdentity,
-};
-use crate::canopen::od::{
-    ObjectAddr, PdoMapping, RXPDO_ASSIGN, RXPDO_MAPPING_BASE, TXPDO_ASSIGN, TXPDO_MAPPING_BASE,
-};
+use super::profile::{ConfiguredPdo, DriveCodec, DriveProfile, StartupSdo};
+use super::{FT_INPUT_BYTES, Scaling, SlaveIdentity};
+use crate::canopen::od::{MappingEntry, ObjectAddr, PdoKind};
 use crate::canopen::sdo::AbortCode;
 use crate::{CellBus, Error, ErrorKind};
 use ethercat_soem_ctx::Ctx;
@@ -82,7 +82,7 @@ pub struct Layout {
     /// this line (read over CAN, `hal::can::CanFt`), and the F/T half of the inputs is left
     /// as it was.
     pub ft_positions: Option<[u16; MAX_ARMS]>,
-    pub drive_identity: SlaveIdentity,
+    /// What every sensor must report (the drives' identity is [`MasterConfig::drive`]'s).
     pub ft_identity: SlaveIdentity,
 }
 
@@ -111,7 +111,6 @@ impl Layout {
             arms,
             drive_positions,
             ft_positions: Some(ft_positions),
-            drive_identity: SlaveIdentity::SIM_DRIVE,
             ft_identity: SlaveIdentity::SIM_FT,
         }
     }
@@ -154,6 +153,8 @@ pub struct MasterConfig {
     /// Network interface of the segment (`eth1`, a veth end).
     pub interface: String,
     pub layout: Layout,
+    /// The drives' identity, PDO mapping and start-up SDOs (every drive of the line).
+    pub drive: DriveProfile,
     pub scaling: Scaling,
     /// How long one exchange waits for its frame to come back; at most the control period.
     pub receive_timeout: Duration,
@@ -170,6 +171,7 @@ impl MasterConfig {
         Self {
             interface: interface.to_owned(),
             layout: Layout::default(),
+            drive: DriveProfile::sim(),
             scaling: Scaling::default(),
             receive_timeout: Duration::from_micros(500),
             state_timeout: Duration::from_secs(2),
@@ -206,9 +208,23 @@ pub enum EthercatError {
         found_vendor: u32,
         found_product: u32,
     },
-    /// A slave's mapped process data has another size than the layout's PDOs.
+    /// A slave's revision is outside the configured range.
     #[error(
-        "EtherCAT slave {position} ({role}): {found_out} output and {found_in} input bytes mapped, expected {expected_out} and {expected_in}"
+        "EtherCAT slave {position} ({role}): revision {found:#010x}, the configuration accepts {min:#010x}..={max:#010x}"
+    )]
+    Revision {
+        position: u16,
+        role: &'static str,
+        found: u32,
+        min: u32,
+        max: u32,
+    },
+    /// The configured drive profile cannot carry what the controller needs.
+    #[error("EtherCAT drive profile: {0}")]
+    Profile(String),
+    /// A slave's mapped process data has another size than the configured PDOs.
+    #[error(
+        "EtherCAT slave {position} ({role}): {found_out} output and {found_in} input bytes mapped, the configured PDOs make {expected_out} and {expected_in}{hint}"
     )]
     Mapping {
         position: u16,
@@ -217,6 +233,8 @@ pub enum EthercatError {
         expected_in: usize,
         found_out: usize,
         found_in: usize,
+        /// Why it may differ (a slave without CoE keeps its own mapping).
+        hint: &'static str,
     },
     /// A slave did not reach the requested state.
     #[error(
@@ -271,10 +289,13 @@ impl Error for EthercatError {
             Self::WorkingCounter { .. }
             | Self::Mapping { .. }
             | Self::Identity { .. }
+            | Self::Revision { .. }
             | Self::Sdo { .. }
             | Self::ReadBack { .. } => ErrorKind::Protocol,
             Self::State { .. } => ErrorKind::DeviceFault,
-            Self::SlaveCount { .. } | Self::Layout(_) => ErrorKind::InvalidInput,
+            Self::SlaveCount { .. } | Self::Layout(_) | Self::Profile(_) => {
+                ErrorKind::InvalidInput
+            }
         }
     }
 }
@@ -291,6 +312,8 @@ pub struct EthercatBus {
     /// Boxed: SOEM's slave records point into `ctx.io_map`, so the context must never move.
     ctx: Box<Ctx>,
     cfg: MasterConfig,
+    /// Where the CiA 402 objects sit in every drive's PDOs.
+    codec: DriveCodec,
     drives: [[Slot; NUM_JOINTS]; MAX_ARMS],
     /// Where each sensor's TxPDO sits in the I/O map (sensors have no outputs); `None` where
     /// the sensors are not on this line.
@@ -342,6 +365,10 @@ impl EthercatBus {
     /// expected. Nothing has been commanded to any drive when this fails.
     pub fn open(cfg: MasterConfig) -> Result<Self, EthercatError> {
         validate_layout(&cfg.layout)?;
+        let codec = cfg
+            .drive
+            .codec()
+            .map_err(|e| EthercatError::Profile(e.to_string()))?;
         let iface_err = |why: String| EthercatError::Interface {
             interface: cfg.interface.clone(),
             why,
@@ -369,7 +396,7 @@ impl EthercatBus {
                 found: found.max(ctx.slave_count()),
             });
         }
-        let roles = roles(&cfg.layout);
+        let roles = roles(&cfg.layout, cfg.drive.identity);
         for (position, (role, identity)) in roles.iter().enumerate().skip(1) {
             let s = &ctx.slaves()[position];
             if s.eep_man() != identity.vendor_id || s.eep_id() != identity.product_code {
@@ -382,8 +409,19 @@ impl EthercatBus {
                     found_product: s.eep_id(),
                 });
             }
+            let (min, max) = cfg.drive.revisions;
+            if *role == "drive" && !(min..=max).contains(&s.eep_rev()) {
+                return Err(EthercatError::Revision {
+                    position: position as u16,
+                    role,
+                    found: s.eep_rev(),
+                    min,
+                    max,
+                });
+            }
         }
-        // In PRE-OP since ecx_config_init: the drives' PDOs over CoE, before SOEM sizes them.
+        // In PRE-OP since ecx_config_init: each drive's start-up SDOs and PDOs over CoE,
+        // before SOEM sizes the process data from them.
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let position = position as u16;
             if *role == "drive"
@@ -394,8 +432,11 @@ impl EthercatBus {
                     position,
                     role,
                 };
-                sdo.map_pdo(RXPDO_ASSIGN, RXPDO_MAPPING_BASE, &DRIVE_RXPDO)?;
-                sdo.map_pdo(TXPDO_ASSIGN, TXPDO_MAPPING_BASE, &DRIVE_TXPDO)?;
+                for w in &cfg.drive.startup {
+                    sdo.startup(w)?;
+                }
+                sdo.assign(PdoKind::Rx, &cfg.drive.rxpdos)?;
+                sdo.assign(PdoKind::Tx, &cfg.drive.txpdos)?;
             }
         }
         let _io_bytes = ctx.config_map_group(0);
@@ -405,8 +446,9 @@ impl EthercatBus {
         let mut fts = cfg.layout.ft_positions.map(|_| [0usize; MAX_ARMS]);
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let s = &ctx.slaves()[position];
-            let (want_out, want_in) = if *role == "drive" {
-                (DRIVE_OUTPUT_BYTES, DRIVE_INPUT_BYTES)
+            let drive = *role == "drive";
+            let (want_out, want_in) = if drive {
+                (codec.output_bytes, codec.input_bytes)
             } else {
                 (0, FT_INPUT_BYTES)
             };
@@ -419,6 +461,11 @@ impl EthercatBus {
                     expected_in: want_in,
                     found_out: out,
                     found_in: inp,
+                    hint: if drive && s.mbx_proto() & MBX_PROTO_COE == 0 {
+                        " (the drive has no CoE: its own mapping must be the configured one)"
+                    } else {
+                        ""
+                    },
                 });
             }
         }
@@ -442,6 +489,7 @@ impl EthercatBus {
         let mut bus = Self {
             ctx,
             cfg,
+            codec,
             drives,
             fts,
             expected_wkc,
@@ -577,13 +625,13 @@ impl CellBus for EthercatBus {
         inputs: &mut BusInputs,
     ) -> Result<(), Self::Error> {
         let s = self.cfg.scaling;
+        let c = self.codec;
         let arms = self.cfg.layout.drives().len();
         for a in 0..arms {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].out_at;
-                let mut buf = [0u8; DRIVE_OUTPUT_BYTES];
-                s.encode_drive_output(&outputs.drives[a][j], &mut buf);
-                self.ctx.io_map[at..at + DRIVE_OUTPUT_BYTES].copy_from_slice(&buf);
+                let image = &mut self.ctx.io_map[at..at + c.output_bytes];
+                s.encode_drive_output(&c, &outputs.drives[a][j], image);
             }
         }
         self.ctx.send_processdata();
@@ -609,9 +657,8 @@ impl CellBus for EthercatBus {
         for a in 0..arms {
             for j in 0..NUM_JOINTS {
                 let at = self.drives[a][j].in_at;
-                let mut buf = [0u8; DRIVE_INPUT_BYTES];
-                buf.copy_from_slice(&self.ctx.io_map[at..at + DRIVE_INPUT_BYTES]);
-                fresh.drives[a][j] = s.decode_drive_input(&buf);
+                let image = &self.ctx.io_map[at..at + c.input_bytes];
+                fresh.drives[a][j] = s.decode_drive_input(&c, image);
             }
             if let Some(fts) = &self.fts {
                 let at = fts[a];
@@ -692,10 +739,10 @@ impl Sdo<'_> {
         Ok(())
     }
 
-    /// The object's bytes (at most 4: the mapping and assignment entries).
+    /// The object's bytes (at most 8: the start-up values, mapping and assignment entries).
     fn upload(&mut self, object: ObjectAddr) -> Result<Vec<u8>, EthercatError> {
         let _ = self.abort();
-        let mut buf = [0u8; 4];
+        let mut buf = [0u8; 8];
         let (wkc, got) = self.ctx.sdo_read(
             self.position,
             object.index,
@@ -711,10 +758,32 @@ impl Sdo<'_> {
         Ok(got)
     }
 
-    /// Writes `pdo` as mapping object `mapping` and assigns it alone to `assign`, the CiA 301
-    /// way, then reads every written object back.
-    fn map_pdo(&mut self, assign: u16, mapping: u16, pdo: &Pdo) -> Result<(), EthercatError> {
-        let m = PdoMapping::of(pdo);
+    /// Reads `object` back and compares it with what was written.
+    fn read_back(&mut self, object: ObjectAddr, wrote: &[u8]) -> Result<(), EthercatError> {
+        let read = self.upload(object)?;
+        if read.len() < wrote.len() || read[..wrote.len()] != wrote[..] {
+            return Err(EthercatError::ReadBack {
+                position: self.position,
+                role: self.role,
+                object,
+                wrote: hex(wrote),
+                read: hex(&read),
+            });
+        }
+        Ok(())
+    }
+
+    /// Writes one start-up SDO and reads it back.
+    fn startup(&mut self, w: &StartupSdo) -> Result<(), EthercatError> {
+        self.download(w.object, &w.data)?;
+        self.read_back(w.object, &w.data)
+    }
+
+    /// Assigns `pdos` to the sync manager of `kind` the CiA 301 way (assignment count 0, each
+    /// writable PDO's mapping, the assignment entries, their count), reads every written
+    /// object back, and checks that each fixed PDO maps what the configuration says.
+    fn assign(&mut self, kind: PdoKind, pdos: &[ConfiguredPdo]) -> Result<(), EthercatError> {
+        let assign = kind.assign_index();
         let mut written: Vec<(ObjectAddr, Vec<u8>)> = Vec::new();
         let mut put = |s: &mut Self, object: ObjectAddr, data: &[u8]| {
             s.download(object, data)?;
@@ -723,21 +792,34 @@ impl Sdo<'_> {
             Ok::<(), EthercatError>(())
         };
         put(self, ObjectAddr::new(assign, 0), &[0])?;
-        for (object, data, n) in m.downloads(mapping) {
-            put(self, object, &data[..n])?;
+        for p in pdos.iter().filter(|p| !p.fixed) {
+            for (object, data, n) in p.mapping.downloads(p.index) {
+                put(self, object, &data[..n])?;
+            }
         }
-        put(self, ObjectAddr::new(assign, 1), &mapping.to_le_bytes())?;
-        put(self, ObjectAddr::new(assign, 0), &[1])?;
+        for (k, p) in pdos.iter().enumerate() {
+            put(self, ObjectAddr::new(assign, k as u8 + 1), &p.index.to_le_bytes())?;
+        }
+        put(self, ObjectAddr::new(assign, 0), &[pdos.len() as u8])?;
         for (object, wrote) in &written {
-            let read = self.upload(*object)?;
-            if read.len() < wrote.len() || read[..wrote.len()] != wrote[..] {
-                return Err(EthercatError::ReadBack {
-                    position: self.position,
-                    role: self.role,
-                    object: *object,
-                    wrote: hex(wrote),
-                    read: hex(&read),
-                });
+            self.read_back(*object, wrote)?;
+        }
+        for p in pdos.iter().filter(|p| p.fixed) {
+            self.read_back(ObjectAddr::new(p.index, 0), &[p.mapping.len() as u8])?;
+            for (k, e) in p.mapping.entries().iter().enumerate() {
+                let object = ObjectAddr::new(p.index, k as u8 + 1);
+                let read = self.upload(object)?;
+                let mut b = [0u8; 4];
+                b[..read.len().min(4)].copy_from_slice(&read[..read.len().min(4)]);
+                if MappingEntry::from_u32(u32::from_le_bytes(b)) != *e {
+                    return Err(EthercatError::ReadBack {
+                        position: self.position,
+                        role: self.role,
+                        object,
+                        wrote: format!("{:#010x} (the configuration's fixed PDO)", e.to_u32()),
+                        read: hex(&read),
+                    });
+                }
             }
         }
         Ok(())
@@ -753,11 +835,11 @@ fn hex(data: &[u8]) -> String {
     s
 }
 
-fn roles(layout: &Layout) -> Vec<(&'static str, SlaveIdentity)> {
-    let mut v = vec![("master", layout.drive_identity); layout.slave_count() + 1];
+fn roles(layout: &Layout, drive: SlaveIdentity) -> Vec<(&'static str, SlaveIdentity)> {
+    let mut v = vec![("master", drive); layout.slave_count() + 1];
     for arm in layout.drives() {
         for &p in arm {
-            v[usize::from(p)] = ("drive", layout.drive_identity);
+            v[usize::from(p)] = ("drive", drive);
         }
     }
     for &p in layout.sensors() {

@@ -31,6 +31,10 @@
 pub mod coe;
 #[cfg(feature = "ethercat")]
 pub mod master;
+pub mod profile;
+
+pub use profile::{DriveCodec, DriveProfile};
+use profile::slot;
 
 use ipc_types::Wrench;
 use ipc_types::bus::{DriveInput, DriveOutput, FtInput};
@@ -188,8 +192,22 @@ fn to_i32(x: f64) -> i32 {
     x.round() as i32
 }
 
-fn rd_u16(b: &[u8], at: usize) -> u16 {
-    u16::from_le_bytes([b[at], b[at + 1]])
+/// Writes `bytes` at `at` when the object is mapped and fits in `buf`.
+#[inline]
+fn put(buf: &mut [u8], at: Option<usize>, bytes: &[u8]) {
+    if let Some(dst) = at.and_then(|at| buf.get_mut(at..at + bytes.len())) {
+        dst.copy_from_slice(bytes);
+    }
+}
+
+/// The `N` bytes at `at`, zeros when the object is not mapped or does not fit.
+#[inline]
+fn get<const N: usize>(buf: &[u8], at: Option<usize>) -> [u8; N] {
+    let mut a = [0u8; N];
+    if let Some(src) = at.and_then(|at| buf.get(at..at + N)) {
+        a.copy_from_slice(src);
+    }
+    a
 }
 
 fn rd_i32(b: &[u8], at: usize) -> i32 {
@@ -205,47 +223,58 @@ impl Scaling {
         self.counts_per_rev / core::f64::consts::TAU
     }
 
-    /// Writes a drive's outputs as its RxPDO.
-    pub fn encode_drive_output(&self, o: &DriveOutput, buf: &mut [u8; DRIVE_OUTPUT_BYTES]) {
+    /// Writes a drive's outputs into its RxPDO image `buf` at the offsets of `codec`
+    /// (objects the mapping lacks are not written; padding and other entries are left).
+    pub fn encode_drive_output(&self, codec: &DriveCodec, o: &DriveOutput, buf: &mut [u8]) {
         let v = to_i32(o.target_velocity_rad_s * self.counts_per_rad());
-        buf[0..2].copy_from_slice(&o.controlword.to_le_bytes());
-        buf[2..6].copy_from_slice(&v.to_le_bytes());
-        buf[6] = o.mode_of_operation.to_le_bytes()[0];
-        buf[7] = 0;
+        put(buf, codec.at(slot::CONTROLWORD), &o.controlword.to_le_bytes());
+        put(buf, codec.at(slot::TARGET_VELOCITY), &v.to_le_bytes());
+        put(buf, codec.at(slot::MODE), &o.mode_of_operation.to_le_bytes());
     }
 
-    /// Reads a drive's RxPDO.
-    pub fn decode_drive_output(&self, buf: &[u8; DRIVE_OUTPUT_BYTES]) -> DriveOutput {
+    /// Reads a drive's RxPDO image (objects the mapping lacks read as 0).
+    pub fn decode_drive_output(&self, codec: &DriveCodec, buf: &[u8]) -> DriveOutput {
         DriveOutput {
-            controlword: rd_u16(buf, 0),
-            mode_of_operation: i8::from_le_bytes([buf[6]]),
+            controlword: u16::from_le_bytes(get(buf, codec.at(slot::CONTROLWORD))),
+            mode_of_operation: i8::from_le_bytes(get(buf, codec.at(slot::MODE))),
             _reserved: [0; 5],
-            target_velocity_rad_s: f64::from(rd_i32(buf, 2)) / self.counts_per_rad(),
+            target_velocity_rad_s: f64::from(i32::from_le_bytes(get(
+                buf,
+                codec.at(slot::TARGET_VELOCITY),
+            ))) / self.counts_per_rad(),
         }
     }
 
-    /// Writes a drive's inputs as its TxPDO.
-    pub fn encode_drive_input(&self, i: &DriveInput, buf: &mut [u8; DRIVE_INPUT_BYTES]) {
+    /// Writes a drive's inputs into its TxPDO image `buf` at the offsets of `codec`, with
+    /// `torque_permille` for 0x6077 where it is mapped (CiA 402: per mille of rated torque).
+    pub fn encode_drive_input(
+        &self,
+        codec: &DriveCodec,
+        i: &DriveInput,
+        torque_permille: i16,
+        buf: &mut [u8],
+    ) {
         let cpr = self.counts_per_rad();
-        buf[0..2].copy_from_slice(&i.statusword.to_le_bytes());
-        buf[2..6].copy_from_slice(&to_i32(i.position_rad * cpr).to_le_bytes());
-        buf[6..10].copy_from_slice(&to_i32(i.velocity_rad_s * cpr).to_le_bytes());
-        buf[10] = i.mode_display.to_le_bytes()[0];
-        buf[11] = 0;
-        buf[12..14].copy_from_slice(&i.error_code.to_le_bytes());
+        put(buf, codec.at(slot::STATUSWORD), &i.statusword.to_le_bytes());
+        put(buf, codec.at(slot::POSITION), &to_i32(i.position_rad * cpr).to_le_bytes());
+        put(buf, codec.at(slot::VELOCITY), &to_i32(i.velocity_rad_s * cpr).to_le_bytes());
+        put(buf, codec.at(slot::MODE_DISPLAY), &i.mode_display.to_le_bytes());
+        put(buf, codec.at(slot::ERROR_CODE), &i.error_code.to_le_bytes());
+        put(buf, codec.at(slot::TORQUE), &torque_permille.to_le_bytes());
     }
 
-    /// Reads a drive's TxPDO.
-    pub fn decode_drive_input(&self, buf: &[u8; DRIVE_INPUT_BYTES]) -> DriveInput {
+    /// Reads a drive's TxPDO image (objects the mapping lacks read as 0).
+    pub fn decode_drive_input(&self, codec: &DriveCodec, buf: &[u8]) -> DriveInput {
         let cpr = self.counts_per_rad();
+        let i32_at = |k| f64::from(i32::from_le_bytes(get(buf, codec.at(k))));
         DriveInput {
-            statusword: rd_u16(buf, 0),
-            mode_display: i8::from_le_bytes([buf[10]]),
+            statusword: u16::from_le_bytes(get(buf, codec.at(slot::STATUSWORD))),
+            mode_display: i8::from_le_bytes(get(buf, codec.at(slot::MODE_DISPLAY))),
             _reserved: 0,
-            error_code: rd_u16(buf, 12),
+            error_code: u16::from_le_bytes(get(buf, codec.at(slot::ERROR_CODE))),
             _reserved2: 0,
-            position_rad: f64::from(rd_i32(buf, 2)) / cpr,
-            velocity_rad_s: f64::from(rd_i32(buf, 6)) / cpr,
+            position_rad: i32_at(slot::POSITION) / cpr,
+            velocity_rad_s: i32_at(slot::VELOCITY) / cpr,
         }
     }
 
@@ -300,9 +329,10 @@ mod tests {
             _reserved: [0; 5],
             target_velocity_rad_s: -0.123_456,
         };
+        let c = DriveCodec::sim();
         let mut b = [0u8; DRIVE_OUTPUT_BYTES];
-        s.encode_drive_output(&o, &mut b);
-        let back = s.decode_drive_output(&b);
+        s.encode_drive_output(&c, &o, &mut b);
+        let back = s.decode_drive_output(&c, &b);
         assert_eq!(back.controlword, 0x000F);
         assert_eq!(back.mode_of_operation, 9);
         assert!((back.target_velocity_rad_s - o.target_velocity_rad_s).abs() <= count);
@@ -317,8 +347,8 @@ mod tests {
             velocity_rad_s: 1.75,
         };
         let mut b = [0u8; DRIVE_INPUT_BYTES];
-        s.encode_drive_input(&i, &mut b);
-        let back = s.decode_drive_input(&b);
+        s.encode_drive_input(&c, &i, 0, &mut b);
+        let back = s.decode_drive_input(&c, &b);
         assert_eq!((back.statusword, back.mode_display), (0x0237, 9));
         assert_eq!(back.error_code, 0x8612);
         assert!((back.position_rad - i.position_rad).abs() <= count);

@@ -13,7 +13,7 @@
 //! | 0x1009, 0x100A | hardware, software version strings | const |
 //! | 0x1018:1..=4 | identity: vendor, product, revision, serial | const |
 //! | 0x2000 | user tag, a VISIBLE_STRING of at most [`USER_TAG_BYTES`] (empty at power-on) | rw |
-//! | 0x1600, 0x1A00 | RxPDO and TxPDO mapping (sub 0: count, 1..: `0xIIIISSLL`) | rw in PRE-OP |
+//! | 0x1600..=0x1603, 0x1A00..=0x1A03 | RxPDO and TxPDO mappings (sub 0: count, 1..: `0xIIIISSLL`); at power-on 0x1600 and 0x1A00 hold [`DriveDefaults`]' mapping, the others are empty | rw in PRE-OP |
 //! | 0x1C00:1..=4 | sync manager types 1, 2, 3, 4 (mailbox out, in, outputs, inputs) | const |
 //! | 0x1C12, 0x1C13 | RxPDO and TxPDO assignment of SM2, SM3 | rw in PRE-OP |
 //! | 0x6040, 0x60FF, 0x6060 | controlword, target velocity, mode of operation (RxPDO objects) | rw |
@@ -25,9 +25,14 @@
 //! (objects exist and are mappable in that direction, lengths match their types, at most
 //! [`MAX_PDO_BITS`]); outside PRE-OP they are read-only (0x08000022).
 //!
-//! The process image ([`super::esc::Esc::outputs`], `set_inputs`) is `hal::ethercat`'s fixed
-//! layout: a drive goes to SAFE-OP only when its mapping is that layout (ESC AL status
-//! 0x001D/0x001E otherwise). See [`DriveDefaults`] for a drive whose power-on mapping differs.
+//! The process image follows the mapping: [`DriveOd::codec`] gives the offset of each CiA
+//! 402 object in the assigned PDOs, recomputed whenever a mapping or an assignment is
+//! validated, and the segment reads the drive's outputs and writes its inputs through it.
+//! The drive goes to SAFE-OP only when the master programmed SM2 and SM3 with the lengths of
+//! the assigned PDOs (ESC AL status 0x001D/0x001E otherwise), as ETG.1000.6 has it. An object
+//! the RxPDOs do not carry keeps its dictionary value (a mode of operation written over SDO
+//! in PRE-OP). At power-on the drive has [`DriveDefaults`]' mapping, by default a vendor's
+//! that is not the controller's: every master must remap it.
 
 use hal::canopen::od::{
     Access, EntryInfo, MappingEntry, MappingLimits, ObjectAddr, ObjectDictionary, ObjectTable,
@@ -35,7 +40,8 @@ use hal::canopen::od::{
 };
 use hal::canopen::sdo::{AbortCode, SdoServer};
 use hal::ethercat::coe::{self, CoeService, MAILBOX_HEADER, MailboxHeader, mailbox_type};
-use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, Pdo, PdoEntry, SlaveIdentity, data_type};
+use hal::ethercat::profile::DRIVE_OBJECTS;
+use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, DriveCodec, Pdo, PdoEntry, SlaveIdentity, data_type};
 
 /// The most bytes of the drive's user tag (0x2000).
 pub const USER_TAG_BYTES: usize = 32;
@@ -50,20 +56,27 @@ mod mbx_error {
     pub const SIZE_TOO_SHORT: u16 = 0x0005;
 }
 
-/// The objects a drive's PDOs may map, with their direction and type.
-const MAPPABLE: [(u16, PdoKind, hal::canopen::od::DataType); 9] = {
-    use hal::canopen::od::DataType::{Integer8, Integer16, Integer32, Unsigned16};
-    [
-        (0x6040, PdoKind::Rx, Unsigned16),
-        (0x60FF, PdoKind::Rx, Integer32),
-        (0x6060, PdoKind::Rx, Integer8),
-        (0x6041, PdoKind::Tx, Unsigned16),
-        (0x6064, PdoKind::Tx, Integer32),
-        (0x606C, PdoKind::Tx, Integer32),
-        (0x6061, PdoKind::Tx, Integer8),
-        (0x603F, PdoKind::Tx, Unsigned16),
-        (0x6077, PdoKind::Tx, Integer16),
-    ]
+/// The mapping objects of each direction: 0x1600.. and 0x1A00.., four each.
+pub const PDOS_PER_DIRECTION: u16 = 4;
+
+/// A vendor's default RxPDO: controlword and target velocity (6 bytes; the mode of operation
+/// is left to an SDO).
+pub const VENDOR_DRIVE_RXPDO: Pdo = Pdo {
+    index: 0x1600,
+    entries: &[
+        PdoEntry {
+            index: 0x6040,
+            subindex: 0,
+            data_type: data_type::UNSIGNED16,
+            bits: 16,
+        },
+        PdoEntry {
+            index: 0x60FF,
+            subindex: 0,
+            data_type: data_type::INTEGER32,
+            bits: 32,
+        },
+    ],
 };
 
 /// A vendor's default TxPDO: statusword, position, torque actual, mode display, 8 bits of
@@ -107,14 +120,14 @@ pub const VENDOR_DRIVE_TXPDO: Pdo = Pdo {
 /// Which mapping an emulated drive has at power-on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DriveDefaults {
-    /// `hal::ethercat`'s layout ([`DRIVE_RXPDO`], [`DRIVE_TXPDO`]): a master that maps what
-    /// the slave reports gets the sizes it expects.
+    /// A vendor's defaults ([`VENDOR_DRIVE_RXPDO`], [`VENDOR_DRIVE_TXPDO`]), as a real drive
+    /// out of the box: neither is `hal::ethercat`'s layout, so a master must remap over CoE
+    /// (0x1600/0x1A00, 0x1C12/0x1C13) to get the objects the controller needs.
     #[default]
-    HalLayout,
-    /// A vendor's default TxPDO ([`VENDOR_DRIVE_TXPDO`]), as a real drive out of the box:
-    /// a master must remap over CoE (0x1A00, 0x1C13) before the drive can go to SAFE-OP.
-    /// `hal`'s master does not remap yet and refuses the drive's sizes.
     Vendor,
+    /// `hal::ethercat`'s layout ([`DRIVE_RXPDO`], [`DRIVE_TXPDO`]): a master that maps what
+    /// the slave reports gets the controller's objects without writing anything.
+    HalLayout,
 }
 
 impl DriveDefaults {
@@ -122,7 +135,7 @@ impl DriveDefaults {
     pub const fn pdos(self) -> (Pdo, Pdo) {
         match self {
             Self::HalLayout => (DRIVE_RXPDO, DRIVE_TXPDO),
-            Self::Vendor => (DRIVE_RXPDO, VENDOR_DRIVE_TXPDO),
+            Self::Vendor => (VENDOR_DRIVE_RXPDO, VENDOR_DRIVE_TXPDO),
         }
     }
 }
@@ -137,9 +150,6 @@ pub struct CoeSpec {
     /// The power-on RxPDO and TxPDO mappings (index 0x1600 and 0x1A00).
     pub rxpdo: Pdo,
     pub txpdo: Pdo,
-    /// The mapping the process image implements (SAFE-OP needs it).
-    pub image_rxpdo: Pdo,
-    pub image_txpdo: Pdo,
 }
 
 /// The AL states as the object dictionary needs them (mapping writable in PRE-OP only).
@@ -155,6 +165,9 @@ pub struct DriveOd {
     al_state: u8,
     /// An injected fault: every SDO download to this object is aborted with this code.
     refused: Option<(ObjectAddr, AbortCode)>,
+    /// Where the assigned PDOs carry each CiA 402 object; `None` while the assignment maps
+    /// an object twice (the process image is then invalid and SAFE-OP refused).
+    codec: Option<DriveCodec>,
 }
 
 fn mapping_object(kind: PdoKind) -> u16 {
@@ -221,21 +234,27 @@ impl DriveOd {
         );
         for (kind, pdo) in [(PdoKind::Rx, spec.rxpdo), (PdoKind::Tx, spec.txpdo)] {
             let index = mapping_object(kind);
-            let m = PdoMapping::of(&pdo);
-            t.insert(
-                ObjectAddr::new(index, 0),
-                Access::ReadWrite,
-                Value::Unsigned8(m.len() as u8),
-                0,
-            );
-            for k in 0..hal::canopen::od::MAX_MAPPED {
-                let v = m.entries().get(k).map_or(0, |e| e.to_u32());
+            for object in index..index + PDOS_PER_DIRECTION {
+                let m = if object == index {
+                    PdoMapping::of(&pdo)
+                } else {
+                    PdoMapping::default()
+                };
                 t.insert(
-                    ObjectAddr::new(index, k as u8 + 1),
+                    ObjectAddr::new(object, 0),
                     Access::ReadWrite,
-                    Value::Unsigned32(v),
+                    Value::Unsigned8(m.len() as u8),
                     0,
                 );
+                for k in 0..hal::canopen::od::MAX_MAPPED {
+                    let v = m.entries().get(k).map_or(0, |e| e.to_u32());
+                    t.insert(
+                        ObjectAddr::new(object, k as u8 + 1),
+                        Access::ReadWrite,
+                        Value::Unsigned32(v),
+                        0,
+                    );
+                }
             }
             let assign = kind.assign_index();
             t.insert(
@@ -251,12 +270,32 @@ impl DriveOd {
                 0,
             );
         }
-        Self {
+        let mut od = Self {
             table: t,
             spec,
             al_state: 0x01,
             refused: None,
-        }
+            codec: None,
+        };
+        od.codec = od.assigned_codec();
+        od
+    }
+
+    /// The offsets of the CiA 402 objects in the assigned PDOs (module docs); `None` while
+    /// the assignment is not a valid process image.
+    pub fn codec(&self) -> Option<DriveCodec> {
+        self.codec
+    }
+
+    fn assigned_codec(&self) -> Option<DriveCodec> {
+        let of = |kind| -> Vec<PdoMapping> {
+            self.assignment(kind)
+                .pdos()
+                .iter()
+                .map(|&p| self.mapping(p))
+                .collect()
+        };
+        DriveCodec::new(&of(PdoKind::Rx), &of(PdoKind::Tx)).ok()
     }
 
     /// A fault for tests and drills: from now on every SDO download to `addr` is aborted with
@@ -319,14 +358,9 @@ impl DriveOd {
             .sum()
     }
 
-    /// Whether the assigned mapping of `kind` is the one the process image implements.
-    pub fn is_image_layout(&self, kind: PdoKind) -> bool {
-        let image = match kind {
-            PdoKind::Rx => self.spec.image_rxpdo,
-            PdoKind::Tx => self.spec.image_txpdo,
-        };
-        let a = self.assignment(kind);
-        a.pdos().len() == 1 && self.mapping(a.pdos()[0]) == PdoMapping::of(&image)
+    /// The identity the dictionary was built for.
+    pub fn spec(&self) -> &CoeSpec {
+        &self.spec
     }
 
     /// Validates the `n` entries of mapping object `index` as its sub 0 is set to `n`.
@@ -340,18 +374,19 @@ impl DriveOd {
         for k in 1..=n {
             let e = MappingEntry::from_u32(self.u32_of(index, k));
             if !e.is_gap() {
-                let Some(&(_, dir, ty)) =
-                    MAPPABLE.iter().find(|(i, ..)| *i == e.index && e.sub == 0)
+                let Some(o) = DRIVE_OBJECTS
+                    .iter()
+                    .find(|o| o.index == e.index && e.sub == 0)
                 else {
                     return Err(match self.table.info(e.addr()) {
                         Err(code) => code,
                         Ok(_) => AbortCode::OBJECT_CANNOT_BE_MAPPED,
                     });
                 };
-                if dir != kind {
+                if o.kind != kind {
                     return Err(AbortCode::OBJECT_CANNOT_BE_MAPPED);
                 }
-                if ty.pdo_bits() != Some(u16::from(e.bits)) {
+                if o.data_type.pdo_bits() != Some(u16::from(e.bits)) {
                     return Err(AbortCode::PARAMETER_INCOMPATIBILITY);
                 }
             }
@@ -411,8 +446,18 @@ impl DriveOd {
                 return Err(AbortCode::SUBINDEX_DOES_NOT_EXIST);
             }
         }
-        self.table.write(addr, data)
+        self.table.write(addr, data)?;
+        if addr.sub == 0 {
+            self.codec = self.assigned_codec();
+        }
+        Ok(())
     }
+}
+
+/// Whether `index` is one of the drive's mapping objects.
+fn is_mapping_object(index: u16) -> bool {
+    (0x1600..0x1600 + PDOS_PER_DIRECTION).contains(&index)
+        || (0x1A00..0x1A00 + PDOS_PER_DIRECTION).contains(&index)
 }
 
 impl ObjectDictionary for DriveOd {
@@ -431,7 +476,9 @@ impl ObjectDictionary for DriveOd {
             return Err(code);
         }
         match addr.index {
-            0x1600 | 0x1A00 | RXPDO_ASSIGN | TXPDO_ASSIGN => self.write_pdo_config(addr, data),
+            i if is_mapping_object(i) || i == RXPDO_ASSIGN || i == TXPDO_ASSIGN => {
+                self.write_pdo_config(addr, data)
+            }
             0x6060 => {
                 self.table.write(addr, data)?;
                 let mode = i8::from_le_bytes([data[0]]);
@@ -541,21 +588,25 @@ mod tests {
             name: "vservo sim CiA402 drive",
             rxpdo,
             txpdo,
-            image_rxpdo: DRIVE_RXPDO,
-            image_txpdo: DRIVE_TXPDO,
         }
     }
 
     #[test]
-    fn the_default_mapping_is_the_hal_layout_and_the_vendor_one_is_not() {
+    fn the_vendor_default_is_not_the_hal_layout() {
         let od = DriveOd::new(spec(DriveDefaults::HalLayout));
         assert_eq!(od.process_bits(PdoKind::Rx), 64);
         assert_eq!(od.process_bits(PdoKind::Tx), 14 * 8);
-        assert!(od.is_image_layout(PdoKind::Tx));
-        let od = DriveOd::new(spec(DriveDefaults::Vendor));
+        assert_eq!(od.codec(), Some(DriveCodec::sim()));
+        let od = DriveOd::new(spec(DriveDefaults::default()));
+        assert_eq!(od.process_bits(PdoKind::Rx), 6 * 8);
         assert_eq!(od.process_bits(PdoKind::Tx), 10 * 8);
-        assert!(!od.is_image_layout(PdoKind::Tx));
-        assert!(od.is_image_layout(PdoKind::Rx));
+        let c = od.codec().expect("a valid image");
+        assert_eq!((c.output_bytes, c.input_bytes), (6, 10));
+        assert_eq!(c.offset(0x6077), Some(6));
+        assert_eq!(
+            c.missing(),
+            ["0x6060 modes of operation", "0x606c velocity actual value", "0x603f error code"]
+        );
     }
 
     #[test]
@@ -580,7 +631,8 @@ mod tests {
         {
             od.write(a(sub), &d[..n]).expect("CiA 301 sequence");
         }
-        assert!(od.is_image_layout(PdoKind::Tx));
+        assert_eq!(od.codec().map(|c| c.input_bytes), Some(14));
+        assert_eq!(od.codec().and_then(|c| c.offset(0x603F)), Some(12));
         // An RxPDO object in a TxPDO, a wrong length, an unknown object.
         od.write(a(0), &[0]).expect("invalidate");
         od.write(a(1), &0x6040_0010u32.to_le_bytes())

@@ -452,19 +452,48 @@ impl Esc {
         true
     }
 
-    /// The bytes of the outputs' sync manager, if the slave has outputs.
+    /// The length the master programmed into sync manager `n`.
+    fn sm_len(&self, n: usize) -> usize {
+        let at = usize::from(reg::SM0) + 8 * n + 2;
+        usize::from(u16::from_le_bytes([self.mem[at], self.mem[at + 1]]))
+    }
+
+    /// The bytes of the outputs' sync manager as the master programmed its length, if the
+    /// slave has outputs.
     pub fn outputs(&self) -> Option<&[u8]> {
         let o = self.spec.outputs?;
         let at = usize::from(o.start);
-        Some(&self.mem[at..at + usize::from(o.bytes())])
+        let len = self.spec.output_sm().map_or(0, |n| self.sm_len(n));
+        self.mem.get(at..at + len)
     }
 
-    /// Writes the device's inputs into the inputs' sync manager (the PDI side).
+    /// Writes the device's inputs into the inputs' sync manager (the PDI side), at most its
+    /// programmed length.
     pub fn set_inputs(&mut self, bytes: &[u8]) {
         if let Some(i) = self.spec.inputs {
             let at = usize::from(i.start);
-            let n = usize::from(i.bytes()).min(bytes.len());
-            self.mem[at..at + n].copy_from_slice(&bytes[..n]);
+            let len = self.spec.input_sm().map_or(0, |n| self.sm_len(n));
+            let n = len.min(bytes.len());
+            if let Some(dst) = self.mem.get_mut(at..at + n) {
+                dst.copy_from_slice(&bytes[..n]);
+            }
+        }
+    }
+
+    /// Where a drive's CiA 402 objects sit in its process image: from the mapping the
+    /// master wrote over CoE, or, without a mailbox, the SII's fixed PDOs.
+    pub fn drive_codec(&self) -> Option<hal::ethercat::DriveCodec> {
+        match &self.mailbox {
+            Some(m) => m.coe.od().codec(),
+            None => {
+                let of = |p: Option<super::sii::ProcessSm>| {
+                    p.map(|p| hal::canopen::od::PdoMapping::of(&p.pdo))
+                        .into_iter()
+                        .collect::<Vec<_>>()
+                };
+                hal::ethercat::DriveCodec::new(&of(self.spec.outputs), &of(self.spec.inputs))
+                    .ok()
+            }
         }
     }
 
@@ -530,8 +559,8 @@ impl Esc {
             })
     }
 
-    /// The AL status code if the master's sync manager set-up differs from the SII's (or,
-    /// with CoE, from the configured mapping, which must be the process image's layout).
+    /// The AL status code if the master's sync manager set-up differs from the SII's (with
+    /// CoE: the start from the SII, the length the assigned PDOs' bytes).
     fn sm_mismatch(&self) -> Option<u16> {
         let coe = self.mailbox.as_ref().map(|m| m.coe.od());
         let check = |sm: Option<usize>, p: Option<super::sii::ProcessSm>, kind| {
@@ -542,11 +571,13 @@ impl Esc {
             let start = u16::from_le_bytes([self.mem[at], self.mem[at + 1]]);
             let len = u16::from_le_bytes([self.mem[at + 2], self.mem[at + 3]]);
             let enabled = self.mem[at + 6] & 1 == 1;
-            let mapped = match coe {
-                Some(od) => od.is_image_layout(kind) && u32::from(len) * 8 == od.process_bits(kind),
-                None => true,
+            let length = match coe {
+                Some(od) => {
+                    od.codec().is_some() && u32::from(len) == od.process_bits(kind).div_ceil(8)
+                }
+                None => len == p.bytes(),
             };
-            start == p.start && len == p.bytes() && enabled && mapped
+            start == p.start && enabled && length
         };
         use hal::canopen::od::PdoKind;
         if !check(self.spec.output_sm(), self.spec.outputs, PdoKind::Rx) {

@@ -37,10 +37,8 @@ pub mod socket;
 
 pub use coe::DriveDefaults;
 use esc::{Esc, Touched};
-use hal::ethercat::{
-    DRIVE_INPUT_BYTES, DRIVE_OUTPUT_BYTES, DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, FT_TXPDO,
-    Scaling, SlaveIdentity,
-};
+use hal::canopen::od::{ObjectAddr, Value};
+use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, FT_INPUT_BYTES, FT_TXPDO, Scaling, SlaveIdentity};
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION};
 use sii::{MailboxSpec, ProcessSm, SlaveSpec};
@@ -55,6 +53,11 @@ const DATAGRAM_HEADER: usize = 10;
 /// Where each device's PDOs sit in its slave's process RAM.
 const OUTPUTS_AT: u16 = 0x1000;
 const INPUTS_AT: u16 = 0x1100;
+/// The most bytes of one direction's process image: four PDOs of the most bits each (the
+/// room between `OUTPUTS_AT` and `INPUTS_AT`).
+const MAX_IMAGE_BYTES: usize =
+    (coe::MAX_PDO_BITS as usize / 8) * coe::PDOS_PER_DIRECTION as usize;
+const _: () = assert!(OUTPUTS_AT as usize + MAX_IMAGE_BYTES <= INPUTS_AT as usize);
 /// A drive's mailboxes: SM0 (master to drive) and SM1 (drive to master), 128 bytes each.
 const MBX_RECEIVE_AT: u16 = 0x1800;
 const MBX_SEND_AT: u16 = 0x1880;
@@ -102,8 +105,6 @@ pub fn drive_spec_with(defaults: DriveDefaults) -> SlaveSpec {
                 name,
                 rxpdo,
                 txpdo,
-                image_rxpdo: DRIVE_RXPDO,
-                image_txpdo: DRIVE_TXPDO,
             },
         }),
         outputs: Some(ProcessSm {
@@ -401,14 +402,21 @@ impl Segment {
             .all(|&p| self.slaves[p].operational())
     }
 
-    /// Encodes the world's inputs into the slaves' TxPDO buffers.
+    /// Encodes the world's inputs into the slaves' TxPDO buffers, each drive's at the
+    /// offsets of the mapping it was given. The drives do not model motor torque: 0x6077,
+    /// where mapped, reads 0.
     pub fn set_inputs(&mut self, inputs: &BusInputs) {
         for a in 0..self.arms {
             for j in 0..NUM_JOINTS {
-                let mut b = [0u8; DRIVE_INPUT_BYTES];
+                let s = &mut self.slaves[self.drives[a][j]];
+                let Some(codec) = s.drive_codec() else {
+                    continue;
+                };
+                let mut b = [0u8; MAX_IMAGE_BYTES];
+                let n = codec.input_bytes.min(MAX_IMAGE_BYTES);
                 self.scaling
-                    .encode_drive_input(&inputs.drives[a][j], &mut b);
-                self.slaves[self.drives[a][j]].set_inputs(&b);
+                    .encode_drive_input(&codec, &inputs.drives[a][j], 0, &mut b[..n]);
+                s.set_inputs(&b[..n]);
             }
             if let Some(fts) = &self.fts {
                 let mut b = [0u8; FT_INPUT_BYTES];
@@ -430,11 +438,19 @@ impl Segment {
         for a in 0..self.arms {
             for j in 0..NUM_JOINTS {
                 let s = &self.slaves[self.drives[a][j]];
-                let mut b = [0u8; DRIVE_OUTPUT_BYTES];
-                if let Some(bytes) = s.outputs() {
-                    b.copy_from_slice(bytes);
+                let codec = s.drive_codec().unwrap_or_default();
+                let mut d = self
+                    .scaling
+                    .decode_drive_output(&codec, s.outputs().unwrap_or(&[]));
+                // A mode the RxPDOs do not carry is the one written over SDO.
+                if codec.offset(0x6060).is_none()
+                    && let Some(Value::Integer8(mode)) = s
+                        .coe()
+                        .and_then(|c| c.od().get(ObjectAddr::new(0x6060, 0)))
+                {
+                    d.mode_of_operation = mode;
                 }
-                o.drives[a][j] = self.scaling.decode_drive_output(&b);
+                o.drives[a][j] = d;
             }
         }
         Some(o)
