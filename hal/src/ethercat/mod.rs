@@ -7,7 +7,9 @@
 //! [`FT_TXPDO`]) and the conversion of each PDO between bytes and the SI process image of
 //! [`ipc_types::bus`] ([`Scaling`]). The master ([`master::EthercatBus`], feature
 //! `ethercat`, SOEM) and the simulator's slave emulator (`sim_hal::ethercat`) both use it, so
-//! the emulator's SII describes exactly the layout the master maps.
+//! the emulator's SII describes exactly the layout the master maps. [`esi`] reads a vendor's
+//! ESI file (ETG.2000) and renders a real drive's `[hal.ethercat.drive]` configuration section
+//! from it: its identity and the PDOs that carry this layout's objects.
 //!
 //! # Process data
 //! Every entry is byte-aligned and little-endian, as on the wire.
@@ -29,6 +31,7 @@
 //! [`crate::canopen`] hold the pieces (framing, SDO client, [`crate::canopen::od::PdoMapping::downloads`]).
 
 pub mod coe;
+pub mod esi;
 #[cfg(feature = "ethercat")]
 pub mod master;
 
