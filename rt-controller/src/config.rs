@@ -785,7 +785,11 @@ impl EthercatDrive {
         for (k, w) in self.startup_sdos.iter().enumerate() {
             let path = format!("{key}.startup_sdos[{k}]");
             let object = parse_object(&w.object).map_err(|e| {
-                bad(format!("{path}.object"), format!("{:?}", w.object), e.to_string())
+                bad(
+                    format!("{path}.object"),
+                    format!("{:?}", w.object),
+                    e.to_string(),
+                )
             })?;
             let sdo = StartupSdo::typed(object, &w.type_name, i128::from(w.value))
                 .map_err(|e| bad(path, format!("{} {}", w.type_name, w.value), e.to_string()))?;
@@ -2189,7 +2193,8 @@ startup_sdos = [
         assert_eq!(codec.offset(0x6040), Some(2));
         assert_eq!(codec.offset(0x60FF), Some(4));
         // Absent: the simulator's drive.
-        let c = Config::parse(&ethercat_text("interface = \"ecm0\"\n"), "test.toml").expect("valid");
+        let c =
+            Config::parse(&ethercat_text("interface = \"ecm0\"\n"), "test.toml").expect("valid");
         let e = c.hal.ethercat.as_ref().expect("section");
         assert_eq!(
             e.drive_profile("x").expect("default"),
@@ -2225,7 +2230,11 @@ startup_sdos = [
                 "0x000fffff]",
                 "hal.ethercat.drive.revision` = [0x100000, 0xfffff]",
             ),
-            ("index = 0x1601", "index = 0x1a01", "RxPDO 0x1a01 is not a mapping object"),
+            (
+                "index = 0x1601",
+                "index = 0x1a01",
+                "RxPDO 0x1a01 is not a mapping object",
+            ),
             ("\"0x6041:0\"", "\"0x6041:0\", \"0x6041:0\"", "mapped twice"),
         ];
         for (from, to, why) in cases {

@@ -11,10 +11,13 @@
 //!   power-on mapping differs from `hal::ethercat`'s layout and takes it to SAFE-OP.
 
 use ethercat_soem_ctx::{Ctx, ErrType};
-use hal::canopen::od::{ObjectAddr, PdoMapping};
+use hal::CellBus;
+use hal::canopen::od::{ObjectAddr, PdoMapping, Value};
 use hal::canopen::sdo::{AbortCode, Progress, SdoClient, SdoError};
 use hal::ethercat::coe::{self, CoeService};
+use hal::ethercat::profile::{ConfiguredPdo, DriveProfile, StartupSdo, parse_entry};
 use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, DriveCodec, Scaling, SlaveIdentity};
+use ipc_types::bus::{BusInputs, BusOutputs};
 use sim_hal::ethercat::esc::{al, al_code};
 use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 use sim_hal::ethercat::socket::RawSocket;
@@ -213,12 +216,172 @@ fn soem_reads_and_writes_the_drives_objects_over_coe() {
 }
 
 fn open_drives_only(ns: &Arc<VethNetns>) -> Result<hal::ethercat::master::EthercatBus, String> {
-    in_netns(ns, || {
+    open_drives_with(ns, DriveProfile::sim())
+}
+
+/// Opens the twelve drives with `drive` as the configuration's drive profile.
+fn open_drives_with(
+    ns: &Arc<VethNetns>,
+    drive: DriveProfile,
+) -> Result<hal::ethercat::master::EthercatBus, String> {
+    in_netns(ns, move || {
         let mut cfg = hal::ethercat::master::MasterConfig::sim(MASTER_IF);
         cfg.layout = hal::ethercat::master::Layout::drives_only();
+        cfg.drive = drive;
         cfg.receive_timeout = Duration::from_millis(50);
         hal::ethercat::master::EthercatBus::open(cfg).map_err(|e| e.to_string())
     })
+}
+
+fn pdo(index: u16, fixed: bool, entries: &[&str]) -> ConfiguredPdo {
+    let e: Vec<_> = entries
+        .iter()
+        .map(|s| parse_entry(s).expect("entry"))
+        .collect();
+    ConfiguredPdo {
+        index,
+        fixed,
+        mapping: PdoMapping::from_entries(&e).expect("fits"),
+    }
+}
+
+/// Each wrong configuration stops start-up in PRE-OP with the slave, the object, what was
+/// written and what came back; no drive leaves PRE-OP.
+#[test]
+fn a_wrong_drive_configuration_stops_start_up_before_safe_op_and_says_why() {
+    let Some(ns) = netns_or_skip("wrong") else {
+        return;
+    };
+    let emulator = Emulator::start(&ns, Segment::drives_only(Scaling::default()));
+    let abort = |code: AbortCode| code.to_string();
+    let mut cases: Vec<(&str, DriveProfile, String)> = Vec::new();
+    let mut p = DriveProfile::sim();
+    p.revisions = (2, 5);
+    cases.push((
+        "revision",
+        p,
+        "EtherCAT slave 1 (drive): revision 0x00000001, the configuration accepts 0x00000002..=0x00000005".to_owned(),
+    ));
+    let mut p = DriveProfile::sim();
+    p.startup
+        .push(StartupSdo::typed(ObjectAddr::new(0x6041, 0), "u16", 1).expect("u16"));
+    cases.push((
+        "read-only start-up object",
+        p,
+        format!(
+            "EtherCAT slave 1 (drive): SDO download of 0x6041:00 = 0x0001 failed: {}",
+            abort(AbortCode::WRITE_READ_ONLY)
+        ),
+    ));
+    // Before anything is remapped: the drive's 0x1600 holds its vendor's two entries.
+    let mut p = DriveProfile::sim();
+    p.rxpdos[0].fixed = true;
+    cases.push((
+        "a fixed PDO that maps something else",
+        p,
+        "EtherCAT slave 1 (drive): 0x1600:00 reads back 0x02 where 4 entries (the configuration's fixed PDO) was written or expected".to_owned(),
+    ));
+    let mut p = DriveProfile::sim();
+    p.txpdos[0]
+        .mapping
+        .push(parse_entry("0x60FD:0:32").expect("entry"))
+        .expect("fits");
+    cases.push((
+        "an object the drive does not have",
+        p,
+        format!(
+            "EtherCAT slave 1 (drive): SDO download of 0x1a00:00 = 0x07 failed: {}",
+            abort(AbortCode::OBJECT_DOES_NOT_EXIST)
+        ),
+    ));
+    for (what, profile, expected) in cases {
+        let msg = open_drives_with(&ns, profile).expect_err(what);
+        assert_eq!(msg, expected, "{what}");
+        let seg = lock(&emulator.segment);
+        for s in seg.slaves() {
+            assert!(!s.operational(), "{what}: nothing left PRE-OP");
+        }
+    }
+    assert!(
+        AbortCode::OBJECT_DOES_NOT_EXIST
+            .to_string()
+            .contains("object does not exist")
+    );
+}
+
+/// A profile unlike the emulator's power-on mapping and unlike `hal`'s layout: two RxPDOs, the
+/// objects in another order, torque actual and padding in the TxPDOs, a start-up SDO. The
+/// master writes it, both ends agree on every offset, and the process data go through.
+#[test]
+fn a_drive_profile_of_its_own_is_written_and_both_ends_use_its_offsets() {
+    let Some(ns) = netns_or_skip("prof") else {
+        return;
+    };
+    let emulator = Emulator::start(&ns, Segment::drives_only(Scaling::default()));
+    let profile = DriveProfile {
+        rxpdos: vec![
+            pdo(0x1600, false, &["0x6060:0", "pad:8", "0x6040:0"]),
+            pdo(0x1601, false, &["0x60FF:0"]),
+        ],
+        txpdos: vec![
+            pdo(
+                0x1A00,
+                false,
+                &["0x6041:0", "0x6077:0", "0x6064:0", "0x606C:0"],
+            ),
+            pdo(0x1A03, false, &["0x6061:0", "pad:8", "0x603F:0"]),
+        ],
+        startup: vec![StartupSdo::typed(ObjectAddr::new(0x6060, 0), "i8", 9).expect("i8")],
+        ..DriveProfile::sim()
+    };
+    let codec = profile.codec().expect("complete");
+    assert_eq!((codec.output_bytes, codec.input_bytes), (8, 16));
+    let bus = open_drives_with(&ns, profile).expect("OP with the configured mapping");
+    {
+        let seg = lock(&emulator.segment);
+        for (k, s) in seg.slaves().iter().enumerate() {
+            assert!(s.operational(), "drive {}", k + 1);
+            assert_eq!(s.drive_codec(), Some(codec), "drive {}", k + 1);
+            let od = s.coe().expect("CoE").od();
+            assert_eq!(od.get(ObjectAddr::new(0x6061, 0)), Some(Value::Integer8(9)));
+        }
+    }
+    // One exchange each way through the new offsets: drive 4's outputs, drive 9's inputs.
+    let (bus, sent) = in_netns(&ns, move || {
+        let mut bus = bus;
+        let mut out = BusOutputs::new(1, 0);
+        out.drives[0][3].controlword = 0x000F;
+        out.drives[0][3].mode_of_operation = 9;
+        out.drives[0][3].target_velocity_rad_s = 0.25;
+        let mut inputs = BusInputs::new(0, 0);
+        bus.exchange(&out, &mut inputs).expect("exchange");
+        (bus, out.drives[0][3])
+    });
+    let got = lock(&emulator.segment)
+        .take_outputs(0)
+        .expect("fresh outputs");
+    let d = got.drives[0][3];
+    assert_eq!((d.controlword, d.mode_of_operation), (sent.controlword, 9));
+    assert!((d.target_velocity_rad_s - 0.25).abs() < 1e-5, "{d:?}");
+    let mut world = BusInputs::new(0, 0);
+    world.drives[1][2].statusword = 0x0237;
+    world.drives[1][2].position_rad = -1.25;
+    world.drives[1][2].velocity_rad_s = 0.5;
+    world.drives[1][2].mode_display = 9;
+    world.drives[1][2].error_code = 0x7500;
+    lock(&emulator.segment).set_inputs(&world);
+    let read = in_netns(&ns, move || {
+        let mut bus = bus;
+        let mut inputs = BusInputs::new(0, 0);
+        bus.exchange(&BusOutputs::new(2, 0), &mut inputs)
+            .expect("exchange");
+        inputs.drives[1][2]
+    });
+    assert_eq!(
+        (read.statusword, read.mode_display, read.error_code),
+        (0x0237, 9, 0x7500)
+    );
+    assert!((read.position_rad + 1.25).abs() < 1e-5 && (read.velocity_rad_s - 0.5).abs() < 1e-5);
 }
 
 #[test]
@@ -234,7 +397,11 @@ fn drives_that_boot_with_another_mapping_are_remapped_by_the_master_and_reach_op
         let seg = lock(&emulator.segment);
         for s in seg.slaves() {
             let od = s.coe().expect("CoE").od();
-            assert_ne!(od.codec(), Some(DriveCodec::sim()), "boots with its own PDOs");
+            assert_ne!(
+                od.codec(),
+                Some(DriveCodec::sim()),
+                "boots with its own PDOs"
+            );
         }
     }
     let bus = open_drives_only(&ns).expect("the master remaps every drive over CoE");

@@ -12,9 +12,9 @@
 
 use hal::can::{CanFt, CanFtConfig, ati};
 use hal::cell::{ArmId, Cell, CellError};
-use hal::ethercat::Scaling;
 use hal::ethercat::master::Layout;
 use hal::ethercat::master::{EthercatBus, EthercatError, MasterConfig};
+use hal::ethercat::{Scaling, SlaveIdentity};
 use hal::{DriveGroup, ForceTorqueSensor, PowerRequest};
 use ipc_types::DriveState;
 use ipc_types::bus::BusInputs;
@@ -502,4 +502,34 @@ fn a_one_arm_line_of_six_drives_and_a_sensor_reaches_op_and_a_two_arm_layout_is_
     assert_eq!(arm_count, 1);
     assert!(moved > 0.03, "the wrist turned {moved} rad");
     assert!(counter_delta > 100, "F/T counter moved {counter_delta}");
+}
+
+#[test]
+fn a_scan_lists_every_slave_with_its_identity_state_and_mailbox() {
+    let Some(ns) = netns_or_skip("scan") else {
+        return;
+    };
+    let _slaves = SlaveSide::start(&ns);
+    let found = in_netns(&ns, || {
+        hal::ethercat::master::scan(MASTER_IF).expect("scan")
+    });
+    assert_eq!(found.len(), 14, "12 drives and 2 sensors");
+    for (k, s) in found.iter().enumerate() {
+        assert_eq!(usize::from(s.position), k + 1);
+        assert_eq!(s.station, 0x1001 + k as u16, "SOEM's station addresses");
+        assert_eq!(s.state_name(), "PRE-OP", "slave {}", k + 1);
+        assert_eq!(s.revision, 1);
+        assert!(!s.dc, "the emulator has no distributed clock yet");
+        if k < 12 {
+            assert_eq!(s.identity, SlaveIdentity::SIM_DRIVE);
+            assert_eq!(s.name, "vservo sim CiA402 drive");
+            assert_eq!(s.protocols(), "CoE");
+        } else {
+            assert_eq!(s.identity, SlaveIdentity::SIM_FT);
+            assert_eq!(s.name, "vservo sim F/T sensor");
+            assert_eq!(s.protocols(), "-");
+        }
+    }
+    let e = hal::ethercat::master::scan("vservo-none0").expect_err("no interface");
+    assert!(e.to_string().contains("no such interface"), "{e}");
 }

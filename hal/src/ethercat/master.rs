@@ -259,9 +259,10 @@ pub enum EthercatError {
         why: String,
         abort: Option<AbortCode>,
     },
-    /// An object of the start-up configuration reads back other than what was written.
+    /// An object of the start-up configuration reads back other than what was written (or,
+    /// for a fixed PDO, than the configuration says it holds).
     #[error(
-        "EtherCAT slave {position} ({role}): {object} reads back {read} after {wrote} was written"
+        "EtherCAT slave {position} ({role}): {object} reads back {read} where {wrote} was written or expected"
     )]
     ReadBack {
         position: u16,
@@ -293,9 +294,7 @@ impl Error for EthercatError {
             | Self::Sdo { .. }
             | Self::ReadBack { .. } => ErrorKind::Protocol,
             Self::State { .. } => ErrorKind::DeviceFault,
-            Self::SlaveCount { .. } | Self::Layout(_) | Self::Profile(_) => {
-                ErrorKind::InvalidInput
-            }
+            Self::SlaveCount { .. } | Self::Layout(_) | Self::Profile(_) => ErrorKind::InvalidInput,
         }
     }
 }
@@ -369,25 +368,7 @@ impl EthercatBus {
             .drive
             .codec()
             .map_err(|e| EthercatError::Profile(e.to_string()))?;
-        let iface_err = |why: String| EthercatError::Interface {
-            interface: cfg.interface.clone(),
-            why,
-        };
-        let c_iface = CString::new(cfg.interface.clone())
-            .map_err(|_| iface_err("the name contains a NUL byte".to_owned()))?;
-        // SOEM's ecx_init ignores most socket errors: check the interface first.
-        // SAFETY: `c_iface` is a valid NUL-terminated string.
-        if unsafe { libc::if_nametoindex(c_iface.as_ptr()) } == 0 {
-            return Err(iface_err(format!(
-                "no such interface ({})",
-                std::io::Error::last_os_error()
-            )));
-        }
-        let mut ctx = Box::<Ctx>::default();
-        if ctx.init(c_iface) <= 0 {
-            return Err(iface_err("ecx_init failed".to_owned()));
-        }
-        let found = ctx.config_init(false).max(0) as usize;
+        let (mut ctx, found) = enumerate(&cfg.interface)?;
         let expected = cfg.layout.slave_count();
         if found != expected || ctx.slave_count() != expected {
             return Err(EthercatError::SlaveCount {
@@ -798,14 +779,31 @@ impl Sdo<'_> {
             }
         }
         for (k, p) in pdos.iter().enumerate() {
-            put(self, ObjectAddr::new(assign, k as u8 + 1), &p.index.to_le_bytes())?;
+            put(
+                self,
+                ObjectAddr::new(assign, k as u8 + 1),
+                &p.index.to_le_bytes(),
+            )?;
         }
         put(self, ObjectAddr::new(assign, 0), &[pdos.len() as u8])?;
         for (object, wrote) in &written {
             self.read_back(*object, wrote)?;
         }
         for p in pdos.iter().filter(|p| p.fixed) {
-            self.read_back(ObjectAddr::new(p.index, 0), &[p.mapping.len() as u8])?;
+            let count = ObjectAddr::new(p.index, 0);
+            let read = self.upload(count)?;
+            if read.first().copied() != Some(p.mapping.len() as u8) {
+                return Err(EthercatError::ReadBack {
+                    position: self.position,
+                    role: self.role,
+                    object: count,
+                    wrote: format!(
+                        "{} entries (the configuration's fixed PDO)",
+                        p.mapping.len()
+                    ),
+                    read: hex(&read),
+                });
+            }
             for (k, e) in p.mapping.entries().iter().enumerate() {
                 let object = ObjectAddr::new(p.index, k as u8 + 1);
                 let read = self.upload(object)?;
@@ -824,6 +822,113 @@ impl Sdo<'_> {
         }
         Ok(())
     }
+}
+
+/// Opens `interface` and enumerates the line (`ecx_init`, `ecx_config_init`: station
+/// addresses, SII, every slave requested to PRE-OP); returns the context and the count found.
+fn enumerate(interface: &str) -> Result<(Box<Ctx>, usize), EthercatError> {
+    let iface_err = |why: String| EthercatError::Interface {
+        interface: interface.to_owned(),
+        why,
+    };
+    let c_iface = CString::new(interface)
+        .map_err(|_| iface_err("the name contains a NUL byte".to_owned()))?;
+    // SOEM's ecx_init ignores most socket errors: check the interface first.
+    // SAFETY: `c_iface` is a valid NUL-terminated string.
+    if unsafe { libc::if_nametoindex(c_iface.as_ptr()) } == 0 {
+        return Err(iface_err(format!(
+            "no such interface ({})",
+            std::io::Error::last_os_error()
+        )));
+    }
+    let mut ctx = Box::<Ctx>::default();
+    if ctx.init(c_iface) <= 0 {
+        return Err(iface_err("ecx_init failed".to_owned()));
+    }
+    let found = ctx.config_init(false).max(0) as usize;
+    Ok((ctx, found))
+}
+
+/// One slave as [`scan`] found it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ScannedSlave {
+    /// 1-based, in wire order.
+    pub position: u16,
+    /// The station address the master gave it.
+    pub station: u16,
+    pub identity: SlaveIdentity,
+    pub revision: u32,
+    /// The SII's device name.
+    pub name: String,
+    /// AL state and status code after enumeration (PRE-OP when it is fine).
+    pub state: u16,
+    pub al_status_code: u16,
+    /// The SII's mailbox protocols (bit 0x02 EoE, 0x04 CoE, 0x08 FoE, 0x10 SoE).
+    pub mailbox_protocols: u16,
+    /// Whether the slave has a distributed clock.
+    pub dc: bool,
+}
+
+impl ScannedSlave {
+    /// The mailbox protocols by name (`CoE, FoE`), `-` without a mailbox.
+    pub fn protocols(&self) -> String {
+        let names: Vec<&str> = [(0x02, "EoE"), (0x04, "CoE"), (0x08, "FoE"), (0x10, "SoE")]
+            .iter()
+            .filter(|(bit, _)| self.mailbox_protocols & bit != 0)
+            .map(|(_, n)| *n)
+            .collect();
+        if names.is_empty() {
+            "-".to_owned()
+        } else {
+            names.join(", ")
+        }
+    }
+
+    /// The AL state by name (`PRE-OP`, `SAFE-OP + ERROR`).
+    pub fn state_name(&self) -> String {
+        let base = match self.state & 0x0F {
+            0x01 => "INIT",
+            0x02 => "PRE-OP",
+            0x03 => "BOOT",
+            0x04 => "SAFE-OP",
+            0x08 => "OP",
+            _ => "NONE",
+        };
+        if self.state & STATE_ERROR != 0 {
+            format!("{base} + ERROR")
+        } else {
+            base.to_owned()
+        }
+    }
+}
+
+/// Enumerates the line on `interface` and lists every slave, the way `ethercat slaves` or
+/// SOEM's slaveinfo does. Leaves the slaves in PRE-OP; writes no process data and no SDO.
+///
+/// # Errors
+/// [`EthercatError::Interface`] when the interface cannot be opened.
+pub fn scan(interface: &str) -> Result<Vec<ScannedSlave>, EthercatError> {
+    let (mut ctx, _) = enumerate(interface)?;
+    ctx.read_state();
+    Ok((1..=ctx.slave_count())
+        .map(|p| {
+            let s = &ctx.slaves()[p];
+            ScannedSlave {
+                position: p as u16,
+                station: s.config_addr(),
+                identity: SlaveIdentity {
+                    vendor_id: s.eep_man(),
+                    product_code: s.eep_id(),
+                },
+                revision: s.eep_rev(),
+                name: s.name(),
+                state: s.state(),
+                al_status_code: s.al_status_code(),
+                mailbox_protocols: s.mbx_proto(),
+                dc: s.has_dc(),
+            }
+        })
+        .collect())
 }
 
 /// Little-endian bytes as the number they encode, `0x...`.

@@ -36,8 +36,8 @@ pub mod esi;
 pub mod master;
 pub mod profile;
 
-pub use profile::{DriveCodec, DriveProfile};
 use profile::slot;
+pub use profile::{DriveCodec, DriveProfile};
 
 use ipc_types::Wrench;
 use ipc_types::bus::{DriveInput, DriveOutput, FtInput};
@@ -230,9 +230,17 @@ impl Scaling {
     /// (objects the mapping lacks are not written; padding and other entries are left).
     pub fn encode_drive_output(&self, codec: &DriveCodec, o: &DriveOutput, buf: &mut [u8]) {
         let v = to_i32(o.target_velocity_rad_s * self.counts_per_rad());
-        put(buf, codec.at(slot::CONTROLWORD), &o.controlword.to_le_bytes());
+        put(
+            buf,
+            codec.at(slot::CONTROLWORD),
+            &o.controlword.to_le_bytes(),
+        );
         put(buf, codec.at(slot::TARGET_VELOCITY), &v.to_le_bytes());
-        put(buf, codec.at(slot::MODE), &o.mode_of_operation.to_le_bytes());
+        put(
+            buf,
+            codec.at(slot::MODE),
+            &o.mode_of_operation.to_le_bytes(),
+        );
     }
 
     /// Reads a drive's RxPDO image (objects the mapping lacks read as 0).
@@ -259,9 +267,21 @@ impl Scaling {
     ) {
         let cpr = self.counts_per_rad();
         put(buf, codec.at(slot::STATUSWORD), &i.statusword.to_le_bytes());
-        put(buf, codec.at(slot::POSITION), &to_i32(i.position_rad * cpr).to_le_bytes());
-        put(buf, codec.at(slot::VELOCITY), &to_i32(i.velocity_rad_s * cpr).to_le_bytes());
-        put(buf, codec.at(slot::MODE_DISPLAY), &i.mode_display.to_le_bytes());
+        put(
+            buf,
+            codec.at(slot::POSITION),
+            &to_i32(i.position_rad * cpr).to_le_bytes(),
+        );
+        put(
+            buf,
+            codec.at(slot::VELOCITY),
+            &to_i32(i.velocity_rad_s * cpr).to_le_bytes(),
+        );
+        put(
+            buf,
+            codec.at(slot::MODE_DISPLAY),
+            &i.mode_display.to_le_bytes(),
+        );
         put(buf, codec.at(slot::ERROR_CODE), &i.error_code.to_le_bytes());
         put(buf, codec.at(slot::TORQUE), &torque_permille.to_le_bytes());
     }

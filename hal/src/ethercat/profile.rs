@@ -76,7 +76,9 @@ pub fn drive_object(index: u16) -> Option<&'static DriveObject> {
 /// Why a PDO entry string, a mapping or a start-up SDO is refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ProfileError {
-    #[error("PDO entry {entry:?}: {why} (expected \"0xIIII:S:BITS\", \"0xIIII:S\" or \"pad:BITS\")")]
+    #[error(
+        "PDO entry {entry:?}: {why} (expected \"0xIIII:S:BITS\", \"0xIIII:S\" or \"pad:BITS\")"
+    )]
     Entry { entry: String, why: String },
     #[error("{pdo}: {object:#06x} {name} is a {belongs} object, not a {pdo} one")]
     WrongDirection {
@@ -85,7 +87,9 @@ pub enum ProfileError {
         name: &'static str,
         belongs: &'static str,
     },
-    #[error("{pdo}: {object:#06x}:{sub} {name} is mapped with {bits} bits, CiA 402 gives it {expected}")]
+    #[error(
+        "{pdo}: {object:#06x}:{sub} {name} is mapped with {bits} bits, CiA 402 gives it {expected}"
+    )]
     Length {
         pdo: &'static str,
         object: u16,
@@ -146,7 +150,8 @@ pub fn parse_entry(s: &str) -> Result<MappingEntry, ProfileError> {
         .strip_prefix("0x")
         .or_else(|| index.trim().strip_prefix("0X"))
         .ok_or_else(|| bad("the index must be hexadecimal with 0x"))?;
-    let index = u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
+    let index =
+        u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
     if index == 0 {
         return Err(bad("index 0 is a gap: write \"pad:BITS\""));
     }
@@ -157,7 +162,11 @@ pub fn parse_entry(s: &str) -> Result<MappingEntry, ProfileError> {
     let bits = match (bits, drive_object(index)) {
         (Some(b), _) => bits_of(b)?,
         (None, Some(o)) if sub == 0 => o.data_type.pdo_bits().map_or(0, |b| b as u8),
-        (None, _) => return Err(bad("the bit length is needed for an object outside CiA 402's drive objects")),
+        (None, _) => {
+            return Err(bad(
+                "the bit length is needed for an object outside CiA 402's drive objects",
+            ));
+        }
     };
     Ok(MappingEntry::new(index, sub, bits))
 }
@@ -177,7 +186,8 @@ pub fn parse_object(s: &str) -> Result<ObjectAddr, ProfileError> {
         .strip_prefix("0x")
         .or_else(|| index.trim().strip_prefix("0X"))
         .ok_or_else(|| bad("the index must be hexadecimal with 0x"))?;
-    let index = u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
+    let index =
+        u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
     let sub = sub
         .trim()
         .parse::<u8>()
@@ -247,7 +257,10 @@ impl StartupSdo {
         let err = |why: String| ProfileError::Startup { object, why };
         let Some(&(name, ty)) = SDO_TYPES.iter().find(|(n, _)| *n == type_name) else {
             let names: Vec<&str> = SDO_TYPES.iter().map(|(n, _)| *n).collect();
-            return Err(err(format!("type {type_name:?}, expected one of {}", names.join(", "))));
+            return Err(err(format!(
+                "type {type_name:?}, expected one of {}",
+                names.join(", ")
+            )));
         };
         let bytes = ty.size().unwrap_or(8);
         let signed = name.starts_with('i');
@@ -258,7 +271,9 @@ impl StartupSdo {
             (0, (1i128 << (8 * bytes)) - 1)
         };
         if value < lo || value > hi {
-            return Err(err(format!("value {value} is outside {name} ({lo}..={hi})")));
+            return Err(err(format!(
+                "value {value} is outside {name} ({lo}..={hi})"
+            )));
         }
         Ok(Self {
             object,
@@ -472,16 +487,27 @@ mod tests {
                 idx(ERROR_CODE),
                 idx(TORQUE),
             ],
-            [0x6040, 0x60FF, 0x6060, 0x6041, 0x6064, 0x606C, 0x6061, 0x603F, 0x6077]
+            [
+                0x6040, 0x60FF, 0x6060, 0x6041, 0x6064, 0x606C, 0x6061, 0x603F, 0x6077
+            ]
         );
     }
 
     #[test]
     fn entry_strings_parse_and_print_back() {
-        assert_eq!(parse_entry("0x6040:0:16"), Ok(MappingEntry::new(0x6040, 0, 16)));
-        assert_eq!(parse_entry("0x60ff:0"), Ok(MappingEntry::new(0x60FF, 0, 32)));
+        assert_eq!(
+            parse_entry("0x6040:0:16"),
+            Ok(MappingEntry::new(0x6040, 0, 16))
+        );
+        assert_eq!(
+            parse_entry("0x60ff:0"),
+            Ok(MappingEntry::new(0x60FF, 0, 32))
+        );
         assert_eq!(parse_entry("pad:8"), Ok(MappingEntry::gap(8)));
-        assert_eq!(parse_entry("0x60FD:0:32"), Ok(MappingEntry::new(0x60FD, 0, 32)));
+        assert_eq!(
+            parse_entry("0x60FD:0:32"),
+            Ok(MappingEntry::new(0x60FD, 0, 32))
+        );
         for s in ["0x6040:0:16", "0x60fd:0:32", "pad:4", "0x6000:3:1"] {
             assert_eq!(entry_string(parse_entry(s).expect(s)), s);
         }
@@ -547,15 +573,31 @@ mod tests {
 
     #[test]
     fn a_wrong_mapping_is_named() {
-        let ok_tx = mapping(&["0x6041:0", "0x6064:0", "0x606C:0", "0x6061:0", "pad:8", "0x603F:0"]);
+        let ok_tx = mapping(&[
+            "0x6041:0", "0x6064:0", "0x606C:0", "0x6061:0", "pad:8", "0x603F:0",
+        ]);
         let cases: [(&[&str], &str); 4] = [
-            (&["0x6041:0", "0x60FF:0", "0x6060:0"], "0x6041 statusword is a TxPDO object"),
-            (&["0x6040:0:8", "0x60FF:0", "0x6060:0"], "mapped with 8 bits, CiA 402 gives it 16"),
-            (&["pad:4", "0x6040:0", "0x60FF:0", "0x6060:0"], "starts at bit 4"),
-            (&["0x6040:0", "0x6040:0", "0x60FF:0", "0x6060:0"], "mapped twice"),
+            (
+                &["0x6041:0", "0x60FF:0", "0x6060:0"],
+                "0x6041 statusword is a TxPDO object",
+            ),
+            (
+                &["0x6040:0:8", "0x60FF:0", "0x6060:0"],
+                "mapped with 8 bits, CiA 402 gives it 16",
+            ),
+            (
+                &["pad:4", "0x6040:0", "0x60FF:0", "0x6060:0"],
+                "starts at bit 4",
+            ),
+            (
+                &["0x6040:0", "0x6040:0", "0x60FF:0", "0x6060:0"],
+                "mapped twice",
+            ),
         ];
         for (rx, why) in cases {
-            let e = DriveCodec::new(&[mapping(rx)], &[ok_tx]).expect_err(why).to_string();
+            let e = DriveCodec::new(&[mapping(rx)], &[ok_tx])
+                .expect_err(why)
+                .to_string();
             assert!(e.contains(why), "{e}");
         }
         let mut p = DriveProfile::sim();
@@ -572,21 +614,31 @@ mod tests {
         let mut p = DriveProfile::sim();
         p.rxpdos[0].index = 0x1A00;
         let e = p.codec().expect_err("wrong index").to_string();
-        assert!(e.contains("RxPDO 0x1a00") && e.contains("0x1600..=0x17FF"), "{e}");
+        assert!(
+            e.contains("RxPDO 0x1a00") && e.contains("0x1600..=0x17FF"),
+            "{e}"
+        );
     }
 
     #[test]
     fn startup_values_fit_their_type() {
         let o = ObjectAddr::new(0x6060, 0);
         assert_eq!(StartupSdo::typed(o, "i8", 9).expect("fits").data, vec![9]);
-        assert_eq!(StartupSdo::typed(o, "i8", -1).expect("fits").data, vec![0xFF]);
+        assert_eq!(
+            StartupSdo::typed(o, "i8", -1).expect("fits").data,
+            vec![0xFF]
+        );
         assert_eq!(
             StartupSdo::typed(o, "u32", 0x0102_0304).expect("fits").data,
             vec![4, 3, 2, 1]
         );
-        let e = StartupSdo::typed(o, "i8", 200).expect_err("too big").to_string();
+        let e = StartupSdo::typed(o, "i8", 200)
+            .expect_err("too big")
+            .to_string();
         assert!(e.contains("200") && e.contains("-128..=127"), "{e}");
-        let e = StartupSdo::typed(o, "int", 1).expect_err("no such type").to_string();
+        let e = StartupSdo::typed(o, "int", 1)
+            .expect_err("no such type")
+            .to_string();
         assert!(e.contains("\"int\"") && e.contains("i8, u8"), "{e}");
     }
 }

@@ -41,7 +41,9 @@ use hal::canopen::od::{
 use hal::canopen::sdo::{AbortCode, SdoServer};
 use hal::ethercat::coe::{self, CoeService, MAILBOX_HEADER, MailboxHeader, mailbox_type};
 use hal::ethercat::profile::DRIVE_OBJECTS;
-use hal::ethercat::{DRIVE_RXPDO, DRIVE_TXPDO, DriveCodec, Pdo, PdoEntry, SlaveIdentity, data_type};
+use hal::ethercat::{
+    DRIVE_RXPDO, DRIVE_TXPDO, DriveCodec, Pdo, PdoEntry, SlaveIdentity, data_type,
+};
 
 /// The most bytes of the drive's user tag (0x2000).
 pub const USER_TAG_BYTES: usize = 32;
@@ -263,12 +265,14 @@ impl DriveOd {
                 Value::Unsigned8(1),
                 0,
             );
-            t.insert(
-                ObjectAddr::new(assign, 1),
-                Access::ReadWrite,
-                Value::Unsigned16(index),
-                0,
-            );
+            for k in 1..=hal::canopen::od::MAX_ASSIGNED as u8 {
+                t.insert(
+                    ObjectAddr::new(assign, k),
+                    Access::ReadWrite,
+                    Value::Unsigned16(if k == 1 { index } else { 0 }),
+                    0,
+                );
+            }
         }
         let mut od = Self {
             table: t,
@@ -605,7 +609,11 @@ mod tests {
         assert_eq!(c.offset(0x6077), Some(6));
         assert_eq!(
             c.missing(),
-            ["0x6060 modes of operation", "0x606c velocity actual value", "0x603f error code"]
+            [
+                "0x6060 modes of operation",
+                "0x606c velocity actual value",
+                "0x603f error code"
+            ]
         );
     }
 

@@ -491,8 +491,7 @@ impl Esc {
                         .into_iter()
                         .collect::<Vec<_>>()
                 };
-                hal::ethercat::DriveCodec::new(&of(self.spec.outputs), &of(self.spec.inputs))
-                    .ok()
+                hal::ethercat::DriveCodec::new(&of(self.spec.outputs), &of(self.spec.inputs)).ok()
             }
         }
     }
@@ -641,7 +640,10 @@ mod tests {
     use hal::ethercat::SlaveIdentity;
 
     fn drive() -> Esc {
-        Esc::new(crate::ethercat::drive_spec(), true)
+        Esc::new(
+            crate::ethercat::drive_spec_with(crate::ethercat::DriveDefaults::HalLayout),
+            true,
+        )
     }
 
     /// SM0/SM1 as the drive's SII mailboxes, as SOEM writes them (one datagram, INIT).

@@ -20,10 +20,10 @@
 //! The drives have a mailbox with CoE ([`coe`]): SM0/SM1 mailbox sync managers, an object
 //! dictionary (identity, name, modes, PDO mapping and assignment) and an SDO server, so a
 //! master reads their PDO mapping over CoE and can read and write their objects in PRE-OP
-//! and above. [`DriveDefaults::Vendor`] gives drives whose power-on TxPDO differs from
-//! `hal::ethercat`'s layout, as a real drive's does; `hal`'s master does not remap PDOs yet
-//! and refuses such a line, so the default is the layout it expects. The sensors have no
-//! mailbox.
+//! and above. They boot with a vendor's mapping ([`DriveDefaults::Vendor`]), not
+//! `hal::ethercat`'s layout, as a real drive does: a master writes the mapping it wants over
+//! CoE in PRE-OP, and each drive's process image follows what was written
+//! ([`coe::DriveOd::codec`]). The sensors have no mailbox.
 //!
 //! Not emulated: mailbox protocols other than CoE SDOs (no SDO information, emergency,
 //! complete access, FoE, EoE), distributed clocks, bit-granular FMMUs, redundancy, and frames
@@ -55,8 +55,7 @@ const OUTPUTS_AT: u16 = 0x1000;
 const INPUTS_AT: u16 = 0x1100;
 /// The most bytes of one direction's process image: four PDOs of the most bits each (the
 /// room between `OUTPUTS_AT` and `INPUTS_AT`).
-const MAX_IMAGE_BYTES: usize =
-    (coe::MAX_PDO_BITS as usize / 8) * coe::PDOS_PER_DIRECTION as usize;
+const MAX_IMAGE_BYTES: usize = (coe::MAX_PDO_BITS as usize / 8) * coe::PDOS_PER_DIRECTION as usize;
 const _: () = assert!(OUTPUTS_AT as usize + MAX_IMAGE_BYTES <= INPUTS_AT as usize);
 /// A drive's mailboxes: SM0 (master to drive) and SM1 (drive to master), 128 bytes each.
 const MBX_RECEIVE_AT: u16 = 0x1800;
@@ -81,10 +80,10 @@ mod cmd {
     pub const FRMW: u8 = 14;
 }
 
-/// The simulator's joint drive as a slave, with `hal::ethercat`'s layout as its power-on
-/// mapping.
+/// The simulator's joint drive as a slave, with a vendor's power-on mapping
+/// ([`DriveDefaults::Vendor`]): a master must remap it over CoE.
 pub fn drive_spec() -> SlaveSpec {
-    drive_spec_with(DriveDefaults::HalLayout)
+    drive_spec_with(DriveDefaults::default())
 }
 
 /// The simulator's joint drive with the power-on PDO mapping `defaults`.
@@ -444,9 +443,8 @@ impl Segment {
                     .decode_drive_output(&codec, s.outputs().unwrap_or(&[]));
                 // A mode the RxPDOs do not carry is the one written over SDO.
                 if codec.offset(0x6060).is_none()
-                    && let Some(Value::Integer8(mode)) = s
-                        .coe()
-                        .and_then(|c| c.od().get(ObjectAddr::new(0x6060, 0)))
+                    && let Some(Value::Integer8(mode)) =
+                        s.coe().and_then(|c| c.od().get(ObjectAddr::new(0x6060, 0)))
                 {
                     d.mode_of_operation = mode;
                 }

@@ -241,7 +241,7 @@ mod tests {
     use super::*;
 
     fn drive() -> SlaveSpec {
-        crate::ethercat::drive_spec()
+        crate::ethercat::drive_spec_with(crate::ethercat::DriveDefaults::HalLayout)
     }
 
     /// Walks the categories as a master does (SOEM's `ecx_siifind`).
