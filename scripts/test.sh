@@ -59,10 +59,12 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo clippy -p rt-controller --features ethercat,can --bins -- -D warnings
 cargo clippy -p hal --features socketcan --all-targets -- -D warnings
 cargo clippy -p perception -p vservo --features onnxruntime --all-targets -- -D warnings
+cargo clippy -p vservo --features ethercat --bins -- -D warnings
 # The multi-process tests start the real binaries: build them first, rt-controller with its
 # EtherCAT backend for tests/ethercat_processes.rs and its CAN F/T link (the same features for
-# the tests, or cargo would rebuild the binary without them), perception with its second runtime.
-features=rt-controller/ethercat,rt-controller/can,perception/onnxruntime
+# the tests, or cargo would rebuild the binary without them), perception with its second runtime,
+# the launcher with SOEM for `vservo ethercat scan`.
+features=rt-controller/ethercat,rt-controller/can,perception/onnxruntime,vservo/ethercat
 cargo build --workspace --bins --features "$features"
 cargo test --workspace --features "$features"
 # Every benchmark once, in criterion's test mode (a broken set-up fails here, not only when

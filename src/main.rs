@@ -33,6 +33,9 @@ enum Command {
     /// An arm's URDF chain: forward kinematics, Jacobian, and a configuration's arms checked.
     #[command(subcommand)]
     Robot(cli::robot::Command),
+    /// EtherCAT: a vendor's ESI file read into a drive's configuration section, a line scanned.
+    #[command(subcommand)]
+    Ethercat(cli::ethercat::Command),
     /// Internal: the peer process of `bench ipc`.
     #[command(hide = true)]
     IpcPeer(cli::bench_ipc::PeerArgs),
@@ -63,6 +66,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Loop(args)) => cli::bench_loop::run(args),
         Command::Bench(BenchCommand::Latency(args)) => cli::bench_latency::run(args),
         Command::Robot(cmd) => cli::robot::run(cmd),
+        Command::Ethercat(cmd) => cli::ethercat::run(cmd),
         Command::Ctl(args) => cli::ctl::run(args),
         Command::IpcPeer(args) => cli::bench_ipc::peer(args),
     }

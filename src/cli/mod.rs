@@ -12,6 +12,7 @@ pub mod bench_servo;
 pub mod collect;
 pub mod ctl;
 pub mod demo;
+pub mod ethercat;
 pub mod operator;
 pub mod procs;
 pub mod robot;
