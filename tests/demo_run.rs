@@ -44,15 +44,59 @@ fn the_demo_runs_to_the_end_and_writes_its_report() {
         .arg(&out)
         .output()
         .expect("vservo runs");
+    check_report(&output, &out, "sim");
+}
+
+/// The same episode with the drives on the emulated EtherCAT line over a veth pair (the demo
+/// makes the namespace; root and iproute2 needed, and rt-controller built with its `ethercat`
+/// feature). Without a namespace the test says so and passes, unless
+/// `VSERVO_REQUIRE_ETHERCAT=1` (set by `scripts/test.sh` where namespaces work).
+#[test]
+fn the_demo_runs_over_ethercat() {
+    let out = std::env::temp_dir().join(format!("vservo_demo_ecat_{}", std::process::id()));
+    let output = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(["demo", "--backend", "ethercat", "--seed", "2", "--out"])
+        .arg(&out)
+        .output()
+        .expect("vservo runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    if !output.status.success() && stderr.contains("cannot be made here") {
+        assert!(
+            std::env::var("VSERVO_REQUIRE_ETHERCAT").map_or(true, |v| v != "1"),
+            "VSERVO_REQUIRE_ETHERCAT=1 but {stderr}"
+        );
+        eprintln!("skipped: {stderr}");
+        return;
+    }
+    check_report(&output, &out, "ethercat");
+}
+
+/// What every demo run must leave: a successful exit, its progress, a summary of a servoed
+/// episode on `backend`, the plots, images, logs and recording.
+fn check_report(output: &std::process::Output, out: &Path, backend: &str) {
     let stdout = String::from_utf8_lossy(&output.stdout);
+    let logs = || {
+        ["rt-controller.log", "sim-world.log"]
+            .iter()
+            .map(|l| {
+                format!(
+                    "{l}: {}",
+                    std::fs::read_to_string(out.join(l)).unwrap_or_default()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
     assert!(
         output.status.success(),
-        "vservo demo failed ({}):\n{stdout}\n{}",
+        "vservo demo failed ({}):\n{stdout}\n{}\n{}",
         output.status,
-        String::from_utf8_lossy(&output.stderr)
+        String::from_utf8_lossy(&output.stderr),
+        logs()
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
     let summary: serde_json::Value = serde_json::from_str(&text).expect("summary.json parses");
+    assert_eq!(summary["backend"], backend, "{summary}");
     // Progress once a second while servoing, and once at the end (the last tick and the end
     // may fall together).
     let servo_s = summary["servo_time_s"].as_f64().expect("servo_time_s");
@@ -129,5 +173,5 @@ fn the_demo_runs_to_the_end_and_writes_its_report() {
             "no {topic} in the recording: {count:?}"
         );
     }
-    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::remove_dir_all(out).unwrap();
 }

@@ -16,6 +16,14 @@
 //! Fig. 8c/8d), `summary.json`, and `recording.mcap` (every message of the run and the world's
 //! ground truth; Foxglove opens it).
 //! The ground truth comes from the world's `SimTruth`, which the controller never reads.
+//!
+//! With `--backend ethercat` the drives and sensors are on an EtherCAT line instead of the
+//! shared-memory bus: the demo makes a network namespace with a veth pair (root and iproute2's
+//! `ip` needed; it says in one line why it cannot otherwise), `sim-world --ethercat` emulates
+//! the cell's fourteen slaves on one end and `rt-controller` (built with `--features ethercat`)
+//! is the SOEM master on the other, both inside the namespace; perception and the demo stay
+//! outside (iceoryx2's shared memory is not a network resource). `summary.json` names the
+//! backend.
 
 use crate::cli::operator::{Operator, To, command, servo};
 use anyhow::{Context, bail};
@@ -39,6 +47,7 @@ use vservo_eval::{images, plots};
 
 use super::procs::{Managed, bin_dir, binary, model_dir};
 use super::{SHIPPED_CONFIG, SHIPPED_MODEL};
+use sim_hal::ethercat::netns::{MASTER_IF, SLAVE_IF, VethNetns};
 
 /// Where a process that died has left its output.
 const REPORT_LOGS: &str = "its log is in the report folder";
@@ -71,6 +80,30 @@ pub struct Args {
     /// Directory of the sim-world, rt-controller and perception binaries (default: beside this one).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
+    /// The drive bus: the simulator's shared-memory bus, or EtherCAT frames on a veth pair
+    /// (needs root; rt-controller built with `--features ethercat`).
+    #[arg(long, value_enum, default_value_t = Backend::Sim)]
+    pub backend: Backend,
+}
+
+/// The drive bus of a demo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    Sim,
+    Ethercat,
+}
+
+/// The controller's configuration for `backend`: the shipped one, with the EtherCAT master on
+/// the veth pair's master end for `ethercat`.
+fn controller_config(backend: Backend) -> String {
+    match backend {
+        Backend::Sim => SHIPPED_CONFIG.to_owned(),
+        Backend::Ethercat => {
+            SHIPPED_CONFIG.replace("backend = \"sim\"", "backend = \"ethercat\"")
+                + &format!("\n[hal.ethercat]\ninterface = \"{MASTER_IF}\"\n")
+        }
+    }
 }
 
 /// Every subscription of the demo, with the newest value of each.
@@ -198,6 +231,8 @@ struct ArmSummary {
 #[derive(Debug, Serialize)]
 struct Summary {
     seed: u64,
+    /// The drive bus: `sim` (shared memory) or `ethercat` (frames on a veth pair).
+    backend: Backend,
     converged: bool,
     time_to_converge_s: Option<f64>,
     servo_time_s: f64,
@@ -268,8 +303,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = model_dir(args.model.as_deref(), SHIPPED_MODEL)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    let netns = match args.backend {
+        Backend::Sim => None,
+        Backend::Ethercat => Some(VethNetns::create("demo").map_err(|why| {
+            anyhow::anyhow!(
+                "vservo demo --backend ethercat needs a network namespace with a veth pair, which cannot be made here: {why} (run as root with iproute2)"
+            )
+        })?),
+    };
     let config_path = args.out.join("controller.toml");
-    std::fs::write(&config_path, SHIPPED_CONFIG)?;
+    std::fs::write(&config_path, controller_config(args.backend))?;
 
     let prefix = format!("vservo_demo_{}", std::process::id());
     let config = node::config(Some(&prefix))?;
@@ -281,9 +324,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let seed = args.seed.to_string();
     let config_arg = config_path.to_string_lossy().into_owned();
     let model_arg = model.to_string_lossy().into_owned();
-    let mut world = Managed::spawn(
+    // Inside the namespace for EtherCAT, beside the demo otherwise.
+    let spawn = |exe: &std::path::Path, a: &[&str], log: &std::path::Path| match &netns {
+        Some(ns) => Managed::spawn_in_netns(ns.name(), exe, a, log),
+        None => Managed::spawn(exe, a, log),
+    };
+    let mut world_args = vec!["--prefix", prefix.as_str(), "--seed", seed.as_str()];
+    if netns.is_some() {
+        world_args.extend(["--ethercat", SLAVE_IF]);
+    }
+    let mut world = spawn(
         &binary(&dir, "sim-world")?,
-        &["--prefix", &prefix, "--seed", &seed],
+        &world_args,
         &args.out.join("sim-world.log"),
     )?;
     // The cell first: a controller that starts against a silent bus faults, as it should.
@@ -294,7 +346,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "the simulated world",
         |w| w.last_truth.is_some() && w.frame_header.is_some(),
     )?;
-    let mut controller = Managed::spawn(
+    let mut controller = spawn(
         &binary(&dir, "rt-controller")?,
         &[
             "--config",
@@ -312,8 +364,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &args.out.join("perception.log"),
     )?;
     println!(
-        "vservo demo: sim-world, rt-controller and perception started (process group '{prefix}', seed {})",
-        args.seed
+        "vservo demo: sim-world, rt-controller and perception started (process group '{prefix}', seed {}, {} bus)",
+        args.seed,
+        match args.backend {
+            Backend::Sim => "the simulator's shared-memory",
+            Backend::Ethercat => "an EtherCAT",
+        }
     );
 
     macro_rules! procs {
@@ -535,6 +591,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     let summary = Summary {
         seed: args.seed,
+        backend: args.backend,
         converged: hold.converged_at_s().is_some(),
         time_to_converge_s: hold.converged_at_s(),
         servo_time_s,
@@ -564,6 +621,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _ = operator.send(To::Controller, command(CommandKind::Disarm));
     let _ = operator.send(To::Controller, command(CommandKind::Shutdown));
     drop((world, controller, perception));
+    // The namespace goes once the processes inside it have stopped.
+    drop(netns);
     watch.recorder.finish()?;
     match hold.converged_at_s() {
         Some(t) if args.full_window => println!(

@@ -84,6 +84,13 @@ fn run_esi(a: &EsiArgs) -> anyhow::Result<()> {
 #[cfg(feature = "ethercat")]
 fn run_scan(a: &ScanArgs) -> anyhow::Result<()> {
     let found = hal::ethercat::master::scan(&a.interface)?;
+    if found.is_empty() {
+        anyhow::bail!(
+            "no EtherCAT slave answered on {}: check the cable and the link (`ip link show {}`), and that no other master runs on it",
+            a.interface,
+            a.interface
+        );
+    }
     println!(
         "{:>3}  {:>6}  {:>10}  {:>10}  {:>10}  {:<15}  {:<8}  {:<3}  name",
         "pos", "station", "vendor", "product", "revision", "state", "mailbox", "DC"

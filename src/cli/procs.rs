@@ -80,6 +80,27 @@ impl Managed {
         Ok(Self { name, child })
     }
 
+    /// Starts `exe ARGS` inside network namespace `netns` (through `ip netns exec`, which
+    /// execs it: the child is `exe` itself), its stdout and stderr to `log`.
+    ///
+    /// # Errors
+    /// When the log cannot be created or `ip` not started.
+    pub fn spawn_in_netns(
+        netns: &str,
+        exe: &Path,
+        args: &[&str],
+        log: &Path,
+    ) -> anyhow::Result<Self> {
+        let exe_arg = exe.to_string_lossy().into_owned();
+        let mut all = vec!["netns", "exec", netns, exe_arg.as_str()];
+        all.extend_from_slice(args);
+        let mut m = Self::spawn(Path::new("ip"), &all, log)?;
+        m.name = exe
+            .file_name()
+            .map_or_else(|| exe.display().to_string(), |n| n.to_string_lossy().into());
+        Ok(m)
+    }
+
     /// Waits for the process to end by itself.
     ///
     /// # Errors

@@ -3,11 +3,11 @@
 //! The cell on EtherCAT is a line of slaves: each arm's six joint drives (CiA 402 in cyclic
 //! synchronous velocity, docs/design.md section 7), then one force/torque sensor per arm (ATI
 //! Axia80 class). This module holds what both ends of the wire agree on, without any I/O:
-//! the slaves' identities, their fixed PDO mappings ([`DRIVE_RXPDO`], [`DRIVE_TXPDO`],
-//! [`FT_TXPDO`]) and the conversion of each PDO between bytes and the SI process image of
-//! [`ipc_types::bus`] ([`Scaling`]). The master ([`master::EthercatBus`], feature
-//! `ethercat`, SOEM) and the simulator's slave emulator (`sim_hal::ethercat`) both use it, so
-//! the emulator's SII describes exactly the layout the master maps. [`esi`] reads a vendor's
+//! the slaves' identities, the simulator's PDO mappings ([`DRIVE_RXPDO`], [`DRIVE_TXPDO`],
+//! [`FT_TXPDO`]), a drive's mapping as configured ([`profile`]) and the conversion of each
+//! PDO between bytes and the SI process image of [`ipc_types::bus`] ([`Scaling`]). The master
+//! ([`master::EthercatBus`], feature `ethercat`, SOEM) and the simulator's slave emulator
+//! (`sim_hal::ethercat`) both use it. [`esi`] reads a vendor's
 //! ESI file (ETG.2000) and renders a real drive's `[hal.ethercat.drive]` configuration section
 //! from it: its identity and the PDOs that carry this layout's objects.
 //!
@@ -23,12 +23,12 @@
 //! Positions are encoder counts, velocities counts per second, wrenches counts (ATI's
 //! counts per force and per torque); [`Scaling`] holds the factors.
 //!
-//! # Limits
-//! The master maps what each slave describes (SOEM reads a mailbox slave's mapping objects
-//! over CoE, else its SII) and refuses slaves whose mapped sizes differ from the layout
-//! above. It does not remap PDOs over CoE (0x1C12/0x1C13) yet: a real drive whose default
-//! mapping differs needs that step before it can be used; [`coe`] and
-//! [`crate::canopen`] hold the pieces (framing, SDO client, [`crate::canopen::od::PdoMapping::downloads`]).
+//! # Other drives
+//! The layout above is the simulator's drive and the default. A real drive is described by
+//! a [`DriveProfile`] ([`profile`]; the configuration's `[hal.ethercat.drive]`, which
+//! [`esi`] makes from a vendor's ESI file): its identity, the PDOs the master writes over
+//! CoE in PRE-OP, in any order of the CiA 402 objects, and start-up SDOs. The drives' PDOs
+//! are then read and written through its [`DriveCodec`]; the sensors keep [`FT_TXPDO`].
 
 pub mod coe;
 pub mod esi;
