@@ -47,11 +47,11 @@
 //! SOEM is GPL-2.0-only: a binary built with this feature and distributed is GPL-2.0.
 
 use super::profile::{ConfiguredPdo, DriveCodec, DriveProfile, StartupSdo};
+use super::soem::Soem;
 use super::{FT_INPUT_BYTES, Scaling, SlaveIdentity};
 use crate::canopen::od::{MappingEntry, ObjectAddr, PdoKind};
 use crate::canopen::sdo::AbortCode;
 use crate::{CellBus, Error, ErrorKind};
-use ethercat_soem_ctx::Ctx;
 use ipc_types::bus::{BusInputs, BusOutputs};
 use ipc_types::{MAX_ARMS, NUM_JOINTS, SCHEMA_VERSION};
 use std::ffi::CString;
@@ -308,8 +308,8 @@ struct Slot {
 
 /// The EtherCAT master as a [`CellBus`]. See the module docs.
 pub struct EthercatBus {
-    /// Boxed: SOEM's slave records point into `ctx.io_map`, so the context must never move.
-    ctx: Box<Ctx>,
+    /// SOEM's context; its records point into its own boxed storage and I/O map.
+    ctx: Soem,
     cfg: MasterConfig,
     /// Where the CiA 402 objects sit in every drive's PDOs.
     codec: DriveCodec,
@@ -350,7 +350,7 @@ impl core::fmt::Debug for EthercatBus {
     }
 }
 
-// SAFETY: the SOEM context's raw pointers point into heap allocations owned by `Ctx` itself
+// SAFETY: the SOEM context's raw pointers point into heap allocations owned by `Soem` itself
 // (boxed, so they do not move with the value) and SOEM's `ecx_*` functions keep no
 // thread-local state: the bus may move to the thread that runs the hard loop. It is not
 // `Sync`: every call takes `&mut self`.
@@ -379,7 +379,7 @@ impl EthercatBus {
         }
         let roles = roles(&cfg.layout, cfg.drive.identity);
         for (position, (role, identity)) in roles.iter().enumerate().skip(1) {
-            let s = &ctx.slaves()[position];
+            let s = &ctx.slave(position);
             if s.eep_man() != identity.vendor_id || s.eep_id() != identity.product_code {
                 return Err(EthercatError::Identity {
                     position: position as u16,
@@ -405,8 +405,7 @@ impl EthercatBus {
         // before SOEM sizes the process data from them.
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
             let position = position as u16;
-            if *role == "drive"
-                && ctx.slaves()[usize::from(position)].mbx_proto() & MBX_PROTO_COE != 0
+            if *role == "drive" && ctx.slave(usize::from(position)).mbx_proto() & MBX_PROTO_COE != 0
             {
                 let mut sdo = Sdo {
                     ctx: &mut ctx,
@@ -420,13 +419,13 @@ impl EthercatBus {
                 sdo.assign(PdoKind::Tx, &cfg.drive.txpdos)?;
             }
         }
-        let _io_bytes = ctx.config_map_group(0);
+        let _io_bytes = ctx.config_map_group();
         let base = ctx.io_map.as_ptr() as usize;
-        let offset = |p: &[u8]| p.as_ptr() as usize - base;
+        let offset = |p: *const u8| (p as usize).saturating_sub(base);
         let mut drives = [[Slot::default(); NUM_JOINTS]; MAX_ARMS];
         let mut fts = cfg.layout.ft_positions.map(|_| [0usize; MAX_ARMS]);
         for (position, (role, _)) in roles.iter().enumerate().skip(1) {
-            let s = &ctx.slaves()[position];
+            let s = &ctx.slave(position);
             let drive = *role == "drive";
             let (want_out, want_in) = if drive {
                 (codec.output_bytes, codec.input_bytes)
@@ -452,21 +451,21 @@ impl EthercatBus {
         }
         for (slots, positions) in drives.iter_mut().zip(cfg.layout.drives()) {
             for (slot, &p) in slots.iter_mut().zip(positions) {
-                let s = &ctx.slaves()[usize::from(p)];
+                let s = &ctx.slave(usize::from(p));
                 *slot = Slot {
-                    out_at: offset(s.outputs()),
-                    in_at: offset(s.inputs()),
+                    out_at: offset(s.outputs_ptr()),
+                    in_at: offset(s.inputs_ptr()),
                 };
             }
         }
         if let Some(fts) = &mut fts {
             for (at, &p) in fts.iter_mut().zip(cfg.layout.sensors()) {
-                *at = offset(ctx.slaves()[usize::from(p)].inputs());
+                *at = offset(ctx.slave(usize::from(p)).inputs_ptr());
             }
         }
-        let group = &ctx.groups()[0];
-        let expected_wkc = 2 * i32::from(group.outputs_wkc()) + i32::from(group.inputs_wkc());
-        let outputs_len = ctx.slaves()[0].output_bytes() as usize;
+        let (outputs_wkc, inputs_wkc) = ctx.group_wkc();
+        let expected_wkc = 2 * i32::from(outputs_wkc) + i32::from(inputs_wkc);
+        let outputs_len = ctx.slave(0).output_bytes() as usize;
         let mut bus = Self {
             ctx,
             cfg,
@@ -535,13 +534,13 @@ impl EthercatBus {
             self.stats.drops += 1;
         }
         for position in 1..=self.ctx.slave_count() as u16 {
-            let state = self.ctx.slaves()[usize::from(position)].state();
+            let state = self.ctx.slave(usize::from(position)).state();
             let request = match state {
                 s if s == STATE_SAFE_OP | STATE_ERROR => STATE_SAFE_OP | STATE_ACK,
                 STATE_SAFE_OP => STATE_OP,
                 _ => continue,
             };
-            self.ctx.slaves_mut()[usize::from(position)].set_state(request);
+            self.ctx.set_requested_state(usize::from(position), request);
             self.ctx.write_state(position);
             self.stats.recovery_requests += 1;
         }
@@ -562,14 +561,14 @@ impl EthercatBus {
             .unwrap_or(EthercatError::State {
                 position: 0,
                 requested,
-                state: self.ctx.slaves()[0].state(),
+                state: self.ctx.slave(0).state(),
                 al_status_code: 0,
             })
     }
 
     fn first_not_in(&self, requested: u16) -> Option<EthercatError> {
         (1..=self.ctx.slave_count()).find_map(|position| {
-            let s = &self.ctx.slaves()[position];
+            let s = &self.ctx.slave(position);
             (s.state() != requested).then(|| EthercatError::State {
                 position: position as u16,
                 requested,
@@ -583,7 +582,7 @@ impl EthercatBus {
     /// drive's controlword 0: disable voltage).
     fn go_operational(&mut self) -> Result<(), EthercatError> {
         self.ctx.io_map[..self.outputs_len].fill(0);
-        self.ctx.slaves_mut()[0].set_state(STATE_OP);
+        self.ctx.set_requested_state(0, STATE_OP);
         self.ctx.write_state(0);
         let deadline = Instant::now() + self.cfg.state_timeout;
         while Instant::now() < deadline {
@@ -662,7 +661,7 @@ impl CellBus for EthercatBus {
 /// Role and identity of every position, index 0 unused.
 /// SDO access to one slave in PRE-OP through SOEM's mailbox functions, for start-up only.
 struct Sdo<'a> {
-    ctx: &'a mut Ctx,
+    ctx: &'a mut Soem,
     position: u16,
     role: &'static str,
 }
@@ -673,7 +672,7 @@ impl Sdo<'_> {
         let mut abort = None;
         while let Some(e) = self.ctx.pop_error() {
             if e.abort_code != 0 {
-                abort = Some(AbortCode(e.abort_code as u32));
+                abort = Some(AbortCode(e.abort_code));
             }
         }
         abort
@@ -706,14 +705,9 @@ impl Sdo<'_> {
 
     fn download(&mut self, object: ObjectAddr, data: &[u8]) -> Result<(), EthercatError> {
         let _ = self.abort();
-        let wkc = self.ctx.sdo_write(
-            self.position,
-            object.index,
-            object.sub,
-            false,
-            data,
-            SDO_TIMEOUT,
-        );
+        let wkc = self
+            .ctx
+            .sdo_write(self.position, object.index, object.sub, data, SDO_TIMEOUT);
         if wkc <= 0 || self.ctx.is_err() {
             return Err(self.failed("download", object, data));
         }
@@ -724,15 +718,14 @@ impl Sdo<'_> {
     fn upload(&mut self, object: ObjectAddr) -> Result<Vec<u8>, EthercatError> {
         let _ = self.abort();
         let mut buf = [0u8; 8];
-        let (wkc, got) = self.ctx.sdo_read(
+        let (wkc, n) = self.ctx.sdo_read(
             self.position,
             object.index,
             object.sub,
-            false,
             &mut buf,
             SDO_TIMEOUT,
         );
-        let got = got.to_vec();
+        let got = buf[..n].to_vec();
         if wkc <= 0 || self.ctx.is_err() {
             return Err(self.failed("upload", object, &[]));
         }
@@ -826,7 +819,7 @@ impl Sdo<'_> {
 
 /// Opens `interface` and enumerates the line (`ecx_init`, `ecx_config_init`: station
 /// addresses, SII, every slave requested to PRE-OP); returns the context and the count found.
-fn enumerate(interface: &str) -> Result<(Box<Ctx>, usize), EthercatError> {
+fn enumerate(interface: &str) -> Result<(Soem, usize), EthercatError> {
     let iface_err = |why: String| EthercatError::Interface {
         interface: interface.to_owned(),
         why,
@@ -841,11 +834,11 @@ fn enumerate(interface: &str) -> Result<(Box<Ctx>, usize), EthercatError> {
             std::io::Error::last_os_error()
         )));
     }
-    let mut ctx = Box::<Ctx>::default();
-    if ctx.init(c_iface) <= 0 {
+    let mut ctx = Soem::new();
+    if ctx.init(&c_iface) <= 0 {
         return Err(iface_err("ecx_init failed".to_owned()));
     }
-    let found = ctx.config_init(false).max(0) as usize;
+    let found = ctx.config_init().max(0) as usize;
     Ok((ctx, found))
 }
 
@@ -912,7 +905,7 @@ pub fn scan(interface: &str) -> Result<Vec<ScannedSlave>, EthercatError> {
     ctx.read_state();
     Ok((1..=ctx.slave_count())
         .map(|p| {
-            let s = &ctx.slaves()[p];
+            let s = &ctx.slave(p);
             ScannedSlave {
                 position: p as u16,
                 station: s.config_addr(),

@@ -35,6 +35,8 @@ pub mod esi;
 #[cfg(feature = "ethercat")]
 pub mod master;
 pub mod profile;
+#[cfg(feature = "ethercat")]
+pub mod soem;
 
 use profile::slot;
 pub use profile::{DriveCodec, DriveProfile};
