@@ -664,6 +664,15 @@ pub struct EthercatBackend {
     /// dropped to SAFE-OP back to OP, ms (`hal::ethercat::master`'s supervision); 0: never.
     #[serde(default = "default_state_check_ms")]
     pub state_check_ms: f64,
+    /// Distributed clocks: propagation delays, offsets and SYNC0 at the control rate on every
+    /// drive with a clock, before SAFE-OP (a drive in a cyclic synchronous mode refuses
+    /// SAFE-OP without SYNC0); the sync error is in the exit summary.
+    #[serde(default = "default_true")]
+    pub distributed_clocks: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_state_check_ms() -> f64 {

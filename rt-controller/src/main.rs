@@ -108,21 +108,25 @@ fn main() -> anyhow::Result<()> {
                 .as_ref()
                 .context("hal.ethercat is required with backend = \"ethercat\"")?;
             let arms = config.params().arm_count;
-            let bus = ethercat::open(e, arms, config.hal.can_ft.is_some()).with_context(|| {
-                format!(
-                    "rt-controller: {}: bringing the EtherCAT segment on {:?} to OP",
-                    args.config.display(),
-                    e.interface
-                )
-            })?;
+            let bus = ethercat::open(e, arms, config.hal.can_ft.is_some(), config.rate_hz)
+                .with_context(|| {
+                    format!(
+                        "rt-controller: {}: bringing the EtherCAT segment on {:?} to OP",
+                        args.config.display(),
+                        e.interface
+                    )
+                })?;
             eprintln!(
                 "rt-controller: EtherCAT on {:?}: {} slaves in OP, working counter {}",
                 e.interface,
                 bus.layout().slave_count(),
                 bus.expected_wkc()
             );
-            run_with(&args, &config, ipc, stop, bus, can, |_| {
-                "EtherCAT".to_owned()
+            run_with(&args, &config, ipc, stop, bus, can, |bus| {
+                match bus.dc_sync() {
+                    Some(dc) => format!("EtherCAT; {dc}"),
+                    None => "EtherCAT, no distributed clocks".to_owned(),
+                }
             })
         }
         #[cfg(not(feature = "ethercat"))]
@@ -283,6 +287,7 @@ mod ethercat {
         e: &EthercatBackend,
         arms: usize,
         ft_on_can: bool,
+        rate_hz: u32,
     ) -> Result<EthercatBus, EthercatError> {
         // Validated with the configuration; a failure here is the same message again.
         let drive = e
@@ -305,6 +310,8 @@ mod ethercat {
             receive_timeout: Duration::from_secs_f64(e.receive_timeout_us * 1e-6),
             state_timeout: Duration::from_secs(5),
             state_check_interval: Duration::from_secs_f64(e.state_check_ms * 1e-3),
+            distributed_clocks: e.distributed_clocks,
+            cycle: Duration::from_secs_f64(1.0 / f64::from(rate_hz)),
         })
     }
 }

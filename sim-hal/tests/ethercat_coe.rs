@@ -54,6 +54,8 @@ fn netns_or_skip(tag: &str) -> Option<Arc<VethNetns>> {
 /// The emulator answering frames on the slave end until dropped.
 struct Emulator {
     segment: SharedSegment,
+    /// The bus clock's origin of the emulator's times.
+    epoch: Instant,
     stop: Arc<AtomicBool>,
     thread: Option<thread::JoinHandle<()>>,
 }
@@ -63,13 +65,15 @@ impl Emulator {
         let segment: SharedSegment = Arc::new(Mutex::new(segment));
         let stop = Arc::new(AtomicBool::new(false));
         let (ns, seg, st) = (Arc::clone(ns), Arc::clone(&segment), Arc::clone(&stop));
+        let epoch = Instant::now();
         let thread = thread::spawn(move || {
             ns.enter().expect("enter the namespace");
             let socket = RawSocket::open(SLAVE_IF).expect("raw socket on the slave end");
-            serve(&socket, &seg, Instant::now(), &st).expect("serve frames");
+            serve(&socket, &seg, epoch, &st).expect("serve frames");
         });
         Self {
             segment,
+            epoch,
             stop,
             thread: Some(thread),
         }
@@ -347,6 +351,9 @@ fn a_drive_profile_of_its_own_is_written_and_both_ends_use_its_offsets() {
         }
     }
     // One exchange each way through the new offsets: drive 4's outputs, drive 9's inputs.
+    // SYNC0 starts about 100 ms after the master set it, and the drives apply their outputs
+    // at its events: the outputs go out after the first, a tick later than the next.
+    thread::sleep(Duration::from_millis(150));
     let (bus, sent) = in_netns(&ns, move || {
         let mut bus = bus;
         let mut out = BusOutputs::new(1, 0);
@@ -357,9 +364,16 @@ fn a_drive_profile_of_its_own_is_written_and_both_ends_use_its_offsets() {
         bus.exchange(&out, &mut inputs).expect("exchange");
         (bus, out.drives[0][3])
     });
-    let got = lock(&emulator.segment)
-        .take_outputs(0)
-        .expect("fresh outputs");
+    thread::sleep(Duration::from_millis(3));
+    let got = {
+        let mut seg = lock(&emulator.segment);
+        seg.tick(emulator.epoch.elapsed().as_nanos() as u64);
+        assert!(
+            seg.slaves()[3].dc().expect("clock").sync0_events > 0,
+            "SYNC0 runs"
+        );
+        seg.take_outputs(0).expect("fresh outputs")
+    };
     let d = got.drives[0][3];
     assert_eq!((d.controlword, d.mode_of_operation), (sent.controlword, 9));
     assert!((d.target_velocity_rad_s - 0.25).abs() < 1e-5, "{d:?}");
@@ -687,11 +701,31 @@ fn a_drive_with_a_vendor_mapping_is_remapped_by_sdo_and_then_goes_to_safe_op() {
     assert_eq!(line.upload(&mut c, 0x1A00, 0).expect("count"), [6]);
     let od = line.seg.slaves()[0].coe().expect("CoE").od();
     assert_eq!(od.codec().map(|c| c.input_bytes), Some(14));
+    // A drive in cyclic synchronous velocity wants SYNC0 running (AL status code 0x0030).
+    line.al_request(al::SAFE_OP);
+    assert_eq!(line.al_status(), al::PRE_OP | al::ERROR, "no SYNC0 yet");
+    let (code, _) = line.datagram(FPRD, STATION, 0x0134, &[0, 0]);
+    assert_eq!(
+        u16::from_le_bytes([code[0], code[1]]),
+        al_code::INVALID_DC_SYNC_CONFIG
+    );
+    line.al_request(al::PRE_OP | al::ERROR);
+    // SYNC0 every millisecond, as a master writes it: cycle time, start time, activation.
+    assert_eq!(
+        line.datagram(FPWR, STATION, 0x09A0, &1_000_000u32.to_le_bytes())
+            .1,
+        1
+    );
+    assert_eq!(
+        line.datagram(FPWR, STATION, 0x0990, &0u64.to_le_bytes()).1,
+        1
+    );
+    assert_eq!(line.datagram(FPWR, STATION, 0x0981, &[0x03]).1, 1);
     line.al_request(al::SAFE_OP);
     assert_eq!(
         line.al_status(),
         al::SAFE_OP,
-        "the remapped drive goes to SAFE-OP"
+        "the remapped drive with SYNC0 goes to SAFE-OP"
     );
     // In SAFE-OP the mapping is read-only.
     let e = line.download(&mut c, 0x1A00, 0, &[0]).expect_err("SAFE-OP");

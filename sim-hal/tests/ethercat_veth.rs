@@ -519,7 +519,11 @@ fn a_scan_lists_every_slave_with_its_identity_state_and_mailbox() {
         assert_eq!(s.station, 0x1001 + k as u16, "SOEM's station addresses");
         assert_eq!(s.state_name(), "PRE-OP", "slave {}", k + 1);
         assert_eq!(s.revision, 1);
-        assert!(!s.dc, "the emulator has no distributed clock yet");
+        assert_eq!(
+            s.dc,
+            k < 12,
+            "the drives have a distributed clock, the sensors none"
+        );
         if k < 12 {
             assert_eq!(s.identity, SlaveIdentity::SIM_DRIVE);
             assert_eq!(s.name, "vservo sim CiA402 drive");
@@ -532,4 +536,69 @@ fn a_scan_lists_every_slave_with_its_identity_state_and_mailbox() {
     }
     let e = hal::ethercat::master::scan("vservo-none0").expect_err("no interface");
     assert!(e.to_string().contains("no such interface"), "{e}");
+}
+
+/// Distributed clocks over the veth pair: SOEM measures each drive's propagation delay from
+/// the latched receive times (the emulator's line: `HOP_NS` per slave), sets the offsets,
+/// starts SYNC0, and with every frame's FRMW the drives' clocks, each drifting on its own,
+/// follow the first drive's; the master reads their system time differences.
+#[test]
+fn distributed_clocks_measure_the_delays_and_keep_the_drives_in_sync() {
+    let Some(ns) = netns_or_skip("dc") else {
+        return;
+    };
+    let slaves = SlaveSide::start(&ns);
+    let (delays, stats) = in_netns(&ns, || {
+        let mut cfg = master(MASTER_IF);
+        cfg.state_check_interval = Duration::from_millis(10);
+        let mut cell = Cell::new(EthercatBus::open(cfg).expect("OP with SYNC0"));
+        cycle(&mut cell, Duration::from_millis(1500), |_| {});
+        let bus = cell.bus_mut();
+        (
+            bus.dc_delays(),
+            bus.dc_sync().expect("distributed clocks on"),
+        )
+    });
+    let hop = sim_hal::ethercat::dc::HOP_NS as i32;
+    for (k, &(position, delay)) in delays.iter().enumerate() {
+        assert_eq!(usize::from(position), k + 1);
+        // Within 1 ns per hop: SOEM halves each hop's round trip in integers and adds the
+        // parent's delay (the clocks' drift over a round trip is below 0.1 ns).
+        assert!(
+            (delay - k as i32 * hop).abs() <= k as i32 + 1,
+            "drive {position}'s propagation delay: {delay} ns, expected {} ns",
+            k as i32 * hop
+        );
+    }
+    assert_eq!(delays.len(), 12, "the sensors have no clock");
+    assert_eq!(stats.synced, 12, "{stats}");
+    assert!(stats.samples > 50, "{stats}");
+    let seg = lock(&slaves.segment);
+    // At one instant (the last frame's) every drive's system time is the reference's, to the
+    // compensation's residual; each one's last measured difference is small; and each one's
+    // SYNC0 fired about once per millisecond since it started.
+    let t = seg.slaves()[0].passed_at();
+    let reference = seg.slaves()[0].system_time(t).expect("a clock");
+    for (k, s) in seg.slaves().iter().take(12).enumerate() {
+        let own = s.system_time(t).expect("a clock");
+        let off = own as i64 - reference as i64;
+        assert!(
+            off.abs() < 1_000,
+            "drive {}: {off} ns from the reference",
+            k + 1
+        );
+        let diff = s.dc().expect("clock").last_diff_ns;
+        assert!(
+            diff.abs() < 1_000,
+            "drive {}: last difference {diff} ns",
+            k + 1
+        );
+        if k == 0 {
+            assert_eq!(diff, 0, "the reference follows no one");
+        }
+        let events = s.dc().expect("clock").sync0_events;
+        assert!(events > 1000, "drive {}: {events} SYNC0 events", k + 1);
+    }
+    assert!(seg.slaves()[12].dc().is_none());
+    eprintln!("{stats}");
 }

@@ -16,7 +16,9 @@
 //! 4. `ecx_config_map_group` (PDO sizes from the CoE objects, or the SII of a slave without a
 //!    mailbox, sync managers, FMMUs) and each slave's mapped sizes against the profile's
 //!    PDOs ([`super::profile::DriveCodec`]);
-//! 5. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
+//! 5. with [`MasterConfig::distributed_clocks`], the clocks (`ecx_configdc`: propagation
+//!    delays, offsets) and SYNC0 at the control period on every drive with a clock;
+//! 6. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
 //!
 //! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map (at the codec's
 //! offsets, so any order of the objects works), sends one
@@ -163,6 +165,12 @@ pub struct MasterConfig {
     /// How often an exchange also reads the slaves' AL states (see the module docs);
     /// `Duration::ZERO`: never (the states are then only read by [`EthercatBus::check_states`]).
     pub state_check_interval: Duration,
+    /// Distributed clocks: measure the propagation delays and set the system-time offsets
+    /// (`ecx_configdc`), and run SYNC0 every [`MasterConfig::cycle`] on every drive with a
+    /// clock, before SAFE-OP. A drive in a cyclic synchronous mode refuses SAFE-OP without it.
+    pub distributed_clocks: bool,
+    /// The control period: SYNC0's cycle.
+    pub cycle: Duration,
 }
 
 impl MasterConfig {
@@ -176,9 +184,40 @@ impl MasterConfig {
             receive_timeout: Duration::from_micros(500),
             state_timeout: Duration::from_secs(2),
             state_check_interval: Duration::from_millis(100),
+            distributed_clocks: true,
+            cycle: Duration::from_millis(1),
         }
     }
 }
+
+/// How far the drives' clocks are from the reference clock (the first slave with DC), from
+/// their system time difference registers (0x092C), ns. The supervision reads one drive's
+/// per state check, in turn.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DcSyncStats {
+    /// Slaves whose SYNC0 runs.
+    pub synced: usize,
+    /// Differences read so far.
+    pub samples: usize,
+    pub p50_ns: u32,
+    pub p99_ns: u32,
+    pub max_ns: u32,
+}
+
+impl core::fmt::Display for DcSyncStats {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "distributed clocks on {} drives, sync error p50 {} ns, p99 {} ns, max {} ns over {} readings",
+            self.synced, self.p50_ns, self.p99_ns, self.max_ns, self.samples
+        )
+    }
+}
+
+/// Sync-error readings kept (a ring: the latest this many).
+const DC_SAMPLES: usize = 4096;
+/// The system time difference register.
+const REG_DC_SYSTEM_TIME_DIFF: u16 = 0x092C;
 
 /// An error of the EtherCAT master.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -326,6 +365,12 @@ pub struct EthercatBus {
     /// A slave was found out of OP and is being brought back: check on every exchange.
     recovering: bool,
     stats: SupervisionStats,
+    /// Station addresses of the slaves whose SYNC0 runs, and the next one to read.
+    dc_stations: Vec<u16>,
+    dc_next: usize,
+    /// The latest |system time difference| readings, ns.
+    dc_diffs: Box<[u32; DC_SAMPLES]>,
+    dc_count: usize,
 }
 
 /// What the master's supervision found and did (see the module docs).
@@ -419,6 +464,9 @@ impl EthercatBus {
                 sdo.assign(PdoKind::Tx, &cfg.drive.txpdos)?;
             }
         }
+        // The master requests SAFE-OP itself, once the clocks and SYNC0 are set (SOEM would
+        // request it at the end of the mapping).
+        ctx.set_manual_state_change(true);
         let _io_bytes = ctx.config_map_group();
         let base = ctx.io_map.as_ptr() as usize;
         let offset = |p: *const u8| (p as usize).saturating_sub(base);
@@ -463,6 +511,11 @@ impl EthercatBus {
                 *at = offset(ctx.slave(usize::from(p)).inputs_ptr());
             }
         }
+        let dc_stations = if cfg.distributed_clocks {
+            configure_dc(&mut ctx, &roles, cfg.cycle)
+        } else {
+            Vec::new()
+        };
         let (outputs_wkc, inputs_wkc) = ctx.group_wkc();
         let expected_wkc = 2 * i32::from(outputs_wkc) + i32::from(inputs_wkc);
         let outputs_len = ctx.slave(0).output_bytes() as usize;
@@ -478,7 +531,14 @@ impl EthercatBus {
             next_state_check: Instant::now(),
             recovering: false,
             stats: SupervisionStats::default(),
+            dc_stations,
+            dc_next: 0,
+            dc_diffs: Box::new([0; DC_SAMPLES]),
+            dc_count: 0,
         };
+        // A drive in a cyclic synchronous mode checks the clocks and SYNC0 on this transition.
+        bus.ctx.set_requested_state(0, STATE_SAFE_OP);
+        bus.ctx.write_state(0);
         bus.require_state(STATE_SAFE_OP)?;
         bus.go_operational()?;
         bus.next_state_check = Instant::now() + bus.cfg.state_check_interval;
@@ -517,10 +577,56 @@ impl EthercatBus {
         self.stats
     }
 
+    /// The drives' sync error so far; `None` without distributed clocks.
+    pub fn dc_sync(&self) -> Option<DcSyncStats> {
+        if self.dc_stations.is_empty() {
+            return None;
+        }
+        let n = self.dc_count.min(DC_SAMPLES);
+        let mut v = self.dc_diffs[..n].to_vec();
+        v.sort_unstable();
+        let at = |q: f64| {
+            v.get(((n as f64 - 1.0) * q).round() as usize)
+                .copied()
+                .unwrap_or(0)
+        };
+        Some(DcSyncStats {
+            synced: self.dc_stations.len(),
+            samples: self.dc_count,
+            p50_ns: at(0.5),
+            p99_ns: at(0.99),
+            max_ns: v.last().copied().unwrap_or(0),
+        })
+    }
+
+    /// Each synced drive's position and the propagation delay SOEM measured to it from the
+    /// reference clock, ns.
+    pub fn dc_delays(&self) -> Vec<(u16, i32)> {
+        (1..=self.ctx.slave_count())
+            .filter(|&p| self.dc_stations.contains(&self.ctx.slave(p).config_addr()))
+            .map(|p| (p as u16, self.ctx.slave(p).propagation_delay_ns()))
+            .collect()
+    }
+
+    /// Reads the next synced drive's system time difference (one round trip).
+    fn read_dc_diff(&mut self) {
+        let Some(&station) = self.dc_stations.get(self.dc_next) else {
+            return;
+        };
+        self.dc_next = (self.dc_next + 1) % self.dc_stations.len();
+        let mut b = [0u8; 4];
+        if self.ctx.fprd(station, REG_DC_SYSTEM_TIME_DIFF, &mut b) == 1 {
+            let v = u32::from_le_bytes(b) & 0x7FFF_FFFF;
+            self.dc_diffs[self.dc_count % DC_SAMPLES] = v;
+            self.dc_count += 1;
+        }
+    }
+
     /// One supervision step (see the module docs): reads the AL states; for each slave in
     /// SAFE-OP, acknowledges its error or, without one, requests OP. Never waits for a state.
     fn supervise(&mut self) -> Result<(), EthercatError> {
         self.stats.state_checks += 1;
+        self.read_dc_diff();
         self.ctx.read_state();
         let Some(first) = self.first_not_in(STATE_OP) else {
             if self.recovering {
@@ -815,6 +921,32 @@ impl Sdo<'_> {
         }
         Ok(())
     }
+}
+
+/// Distributed clocks in PRE-OP: SOEM measures the propagation delays from the latched
+/// receive times and writes every clock's offset and delay (`ecx_configdc`), then SYNC0 runs
+/// every `cycle` on each drive with a clock (`ecx_dcsync0`, first event about 100 ms ahead, no
+/// shift). From then on every process-data frame carries the reference clock's time to the
+/// others (SOEM's FRMW), which follow it. Returns the stations whose SYNC0 runs.
+fn configure_dc(
+    ctx: &mut Soem,
+    roles: &[(&'static str, SlaveIdentity)],
+    cycle: Duration,
+) -> Vec<u16> {
+    if !ctx.config_dc() {
+        return Vec::new();
+    }
+    let cycle_ns = u32::try_from(cycle.as_nanos()).unwrap_or(u32::MAX);
+    let mut stations = Vec::new();
+    for (position, (role, _)) in roles.iter().enumerate().skip(1) {
+        let s = ctx.slave(position);
+        if *role == "drive" && s.has_dc() {
+            let station = s.config_addr();
+            ctx.dcsync0(position as u16, true, cycle_ns, 0);
+            stations.push(station);
+        }
+    }
+    stations
 }
 
 /// Opens `interface` and enumerates the line (`ecx_init`, `ecx_config_init`: station

@@ -217,6 +217,12 @@ impl Soem {
         unsafe { sys::ecx_config_init(&mut self.ctx, 0) }
     }
 
+    /// With `manual`, SOEM requests no state by itself: `ecx_config_init` leaves the slaves in
+    /// INIT and `ecx_config_map_group` does not request SAFE-OP.
+    pub fn set_manual_state_change(&mut self, manual: bool) {
+        self.ctx.manualstatechange = c_int::from(manual);
+    }
+
     /// `ecx_config_map_group` of group 0 into the I/O map; returns the map's used bytes.
     pub fn config_map_group(&mut self) -> i32 {
         let map = self.io_map.as_mut_ptr().cast::<c_void>();

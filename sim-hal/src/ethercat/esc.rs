@@ -23,6 +23,7 @@
 //! Broadcast reads (BRD) see the memory without these effects.
 
 use super::coe::CoeSlave;
+use super::dc::{self, DcClock};
 use super::sii::SlaveSpec;
 
 /// Bytes of emulated memory: registers 0x0000..0x0FFF and 4 KiB of process RAM.
@@ -71,6 +72,7 @@ pub mod al_code {
     pub const SM_WATCHDOG: u16 = 0x001B;
     pub const INVALID_OUTPUT_CONFIG: u16 = 0x001D;
     pub const INVALID_INPUT_CONFIG: u16 = 0x001E;
+    pub const INVALID_DC_SYNC_CONFIG: u16 = 0x0030;
 }
 
 const EEP_CMD_MASK: u16 = 0x0700;
@@ -136,6 +138,14 @@ pub struct Esc {
     /// Bus time of the last process-data write into the outputs' sync manager, ns.
     last_output_ns: Option<u64>,
     mailbox: Option<Mailbox>,
+    /// The distributed clock, if the slave has one.
+    dc: Option<DcClock>,
+    /// Bus times the current frame passes port 0 and, on its way back, port 1.
+    pass: (u64, u64),
+    /// Whether no slave follows on the line (port 1 open).
+    last: bool,
+    /// The outputs as the last SYNC0 event latched them (while SYNC0 runs).
+    latched: Vec<u8>,
 }
 
 impl Esc {
@@ -146,6 +156,10 @@ impl Esc {
             mem: vec![0u8; MEM_BYTES].into_boxed_slice(),
             sii: spec.sii_words(),
             last_output_ns: None,
+            dc: None,
+            pass: (0, 0),
+            last,
+            latched: Vec::new(),
             mailbox: spec.mailbox.map(|m| Mailbox {
                 coe: CoeSlave::new(m.coe),
                 receive_full: false,
@@ -171,7 +185,113 @@ impl Esc {
         esc.put_u16(reg::WD_DIVIDER, 2498);
         esc.put_u16(reg::WD_TIME_PD, 1000);
         esc.put_u16(reg::EEP_CONTROL, EEP_READ_8);
-        esc
+        esc.with_clock(0)
+    }
+
+    /// The slave's clock as at line position `k` (0-based): each starts at its own local
+    /// time and drifts by its own rate, -30..=+30 ppm (a crystal's tolerance). No effect on a
+    /// slave without DC.
+    #[must_use]
+    pub fn with_clock(mut self, k: usize) -> Self {
+        if self.spec.dc {
+            let k64 = k as u64;
+            let drift_ppb = ((k % 5) as i64 - 2) * 15_000;
+            self.dc = Some(DcClock::new((k64 + 1) * 1_234_567_891, drift_ppb));
+            // Features: distributed clocks, 64-bit.
+            self.put_u16(reg::FEATURES, 0x000C);
+        }
+        self
+    }
+
+    /// Sets when the current frame passes this slave (see [`super::dc`]).
+    pub fn set_pass(&mut self, forward_ns: u64, back_ns: u64) {
+        self.pass = (forward_ns, back_ns);
+    }
+
+    /// Bus time the last frame passed this slave (port 0), ns.
+    pub fn passed_at(&self) -> u64 {
+        self.pass.0
+    }
+
+    /// The distributed clock, if the slave has one.
+    pub fn dc(&self) -> Option<&DcClock> {
+        self.dc.as_ref()
+    }
+
+    /// The system time at bus time `t` (local time plus 0x0920), if the slave has a clock.
+    pub fn system_time(&self, t: u64) -> Option<u64> {
+        let c = self.dc.as_ref()?;
+        Some(
+            c.local(t)
+                .wrapping_add(self.u64_at(dc::reg::SYSTEM_TIME_OFFSET)),
+        )
+    }
+
+    /// SYNC0 at bus time `now_ns`: each event due latches the outputs' sync manager.
+    pub fn dc_tick(&mut self, now_ns: u64) {
+        let cycle = u64::from(self.u32_at(dc::reg::SYNC0_CYCLE));
+        let Some(system) = self.system_time(now_ns) else {
+            return;
+        };
+        let fired = self.dc.as_mut().map_or(0, |c| c.due_sync0(system, cycle));
+        if fired > 0 {
+            let live = self.live_outputs().map(<[u8]>::to_vec).unwrap_or_default();
+            self.latched.clear();
+            self.latched.extend_from_slice(&live);
+            let s = self.mem[usize::from(dc::reg::SYNC0_STATUS)] | 1;
+            self.put_u8(dc::reg::SYNC0_STATUS, s);
+        }
+    }
+
+    /// Register writes with DC side effects (see [`super::dc`]), after the memory took them.
+    fn dc_write(&mut self, touches: impl Fn(u16) -> bool) {
+        let Some(clock) = self.dc.as_ref() else {
+            return;
+        };
+        let (forward, back) = self.pass;
+        if touches(dc::reg::RECEIVE_TIME_PORT0) {
+            let a = clock.local(forward);
+            let b = if self.last { 0 } else { clock.local(back) };
+            self.put_u32(dc::reg::RECEIVE_TIME_PORT0, a as u32);
+            self.put_u32(dc::reg::RECEIVE_TIME_PORT0 + 4, b as u32);
+            self.put_u32(dc::reg::RECEIVE_TIME_PORT0 + 8, 0);
+            self.put_u32(dc::reg::RECEIVE_TIME_PORT0 + 12, 0);
+            self.put_u64(dc::reg::RECEIVE_TIME_UNIT, a);
+        }
+        if touches(dc::reg::SYSTEM_TIME) {
+            let received = self.u64_at(dc::reg::SYSTEM_TIME);
+            let delay = u64::from(self.u32_at(dc::reg::SYSTEM_TIME_DELAY));
+            let own = self.system_time(forward).unwrap_or(0);
+            let diff = own.wrapping_sub(received.wrapping_add(delay)) as i64;
+            if let Some(c) = self.dc.as_mut() {
+                c.compensate(forward, diff);
+            }
+            self.put_u32(dc::reg::SYSTEM_TIME_DIFF, dc::diff_register(diff));
+        }
+        if touches(dc::reg::SPEED_COUNTER_START) {
+            if let Some(c) = self.dc.as_mut() {
+                c.reset_loop(forward);
+            }
+            self.put_u32(dc::reg::SYSTEM_TIME_DIFF, 0);
+        }
+        if touches(dc::reg::ACTIVATION) || touches(dc::reg::SYNC0_CYCLE) {
+            let act = self.mem[usize::from(dc::reg::ACTIVATION)];
+            let on = act & (dc::ACTIVATE_CYCLIC | dc::ACTIVATE_SYNC0)
+                == dc::ACTIVATE_CYCLIC | dc::ACTIVATE_SYNC0
+                && self.u32_at(dc::reg::SYNC0_CYCLE) > 0;
+            let start = self.u64_at(dc::reg::START_TIME);
+            if let Some(c) = self.dc.as_mut() {
+                c.set_sync0(on.then_some(start));
+            }
+            if !on {
+                self.latched.clear();
+            }
+        }
+    }
+
+    /// Whether SYNC0 is configured the way a drive in a cyclic synchronous mode needs it.
+    fn sync0_configured(&self) -> bool {
+        self.dc.as_ref().is_some_and(DcClock::sync0_running)
     }
 
     /// What this slave is.
@@ -230,8 +350,19 @@ impl Esc {
         if receive.is_some_and(|sm0| sm0.overlaps(a, b)) {
             return false;
         }
+        let st = usize::from(dc::reg::SYSTEM_TIME);
+        if a < st + 8
+            && st < b
+            && let Some(t) = self.system_time(self.pass.0)
+        {
+            self.put_u64(dc::reg::SYSTEM_TIME, t);
+        }
         for (k, v) in buf.iter_mut().enumerate() {
             *v = self.mem.get(a + k).copied().unwrap_or(0);
+        }
+        let status = usize::from(dc::reg::SYNC0_STATUS);
+        if (a..b).contains(&status) {
+            self.mem[status] = 0;
         }
         if let (Some(sm1), Some(mb)) = (send, &mut self.mailbox)
             && sm1.covers_last(a, b)
@@ -276,6 +407,7 @@ impl Esc {
         }
         let end = start + data.len();
         let touches = |r: u16| start <= usize::from(r) && usize::from(r) < end;
+        self.dc_write(touches);
         if touches(reg::AL_CONTROL) {
             self.al_control(self.mem[usize::from(reg::AL_CONTROL)]);
         }
@@ -458,9 +590,19 @@ impl Esc {
         usize::from(u16::from_le_bytes([self.mem[at], self.mem[at + 1]]))
     }
 
+    /// The outputs the device applies: while SYNC0 runs, those the last SYNC0 event latched
+    /// (none before the first), else the outputs' sync manager as written.
+    pub fn outputs(&self) -> Option<&[u8]> {
+        if self.sync0_configured() {
+            self.spec.outputs?;
+            return Some(&self.latched);
+        }
+        self.live_outputs()
+    }
+
     /// The bytes of the outputs' sync manager as the master programmed its length, if the
     /// slave has outputs.
-    pub fn outputs(&self) -> Option<&[u8]> {
+    fn live_outputs(&self) -> Option<&[u8]> {
         let o = self.spec.outputs?;
         let at = usize::from(o.start);
         let len = self.spec.output_sm().map_or(0, |n| self.sm_len(n));
@@ -529,6 +671,9 @@ impl Esc {
             && let Some(code) = self.sm_mismatch()
         {
             return self.fail(current, code);
+        }
+        if up && requested == al::SAFE_OP && self.spec.sync0_required && !self.sync0_configured() {
+            return self.fail(current, al_code::INVALID_DC_SYNC_CONFIG);
         }
         if requested == al::INIT {
             self.put_u8(reg::AL_STATUS, al::INIT);
@@ -624,14 +769,54 @@ impl Esc {
         let a = usize::from(r);
         self.mem[a..a + 2].copy_from_slice(&v.to_le_bytes());
     }
+
+    fn u32_at(&self, r: u16) -> u32 {
+        let a = usize::from(r);
+        u32::from_le_bytes([
+            self.mem[a],
+            self.mem[a + 1],
+            self.mem[a + 2],
+            self.mem[a + 3],
+        ])
+    }
+
+    fn put_u32(&mut self, r: u16, v: u32) {
+        let a = usize::from(r);
+        self.mem[a..a + 4].copy_from_slice(&v.to_le_bytes());
+    }
+
+    fn u64_at(&self, r: u16) -> u64 {
+        let a = usize::from(r);
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&self.mem[a..a + 8]);
+        u64::from_le_bytes(b)
+    }
+
+    fn put_u64(&mut self, r: u16, v: u64) {
+        let a = usize::from(r);
+        self.mem[a..a + 8].copy_from_slice(&v.to_le_bytes());
+    }
 }
 
 /// Whether a master may write the byte at `a`: not the identity registers, DL status, AL
 /// status and code, or the watchdog status.
 /// Neither may it write a sync manager's status (0x0805 + 8n) or PDI control (0x0807 + 8n).
+/// Nor the distributed clock's latched receive times, its processing unit's receive time,
+/// the system time difference or the SYNC0 status ([`super::dc`]).
 fn writable(a: usize) -> bool {
     let sm_ro = (0x0800..0x0880).contains(&a) && matches!(a % 8, 5 | 7);
-    !sm_ro && !matches!(a, 0x0000..=0x000F | 0x0110..=0x0111 | 0x0130..=0x0135 | 0x0440..=0x0441)
+    !sm_ro
+        && !matches!(
+            a,
+            0x0000..=0x000F
+                | 0x0110..=0x0111
+                | 0x0130..=0x0135
+                | 0x0440..=0x0441
+                | 0x0900..=0x090F
+                | 0x0918..=0x091F
+                | 0x092C..=0x092F
+                | 0x098E
+        )
 }
 
 #[cfg(test)]
@@ -801,6 +986,14 @@ mod tests {
         assert_eq!(e.al_status_code(), al_code::INVALID_OUTPUT_CONFIG);
         program_sms(&mut e);
         e.write(reg::AL_CONTROL, &[al::SAFE_OP | al::ERROR, 0]);
+        assert_eq!(
+            e.al_status(),
+            al::PRE_OP | al::ERROR,
+            "SYNC0 is not running"
+        );
+        assert_eq!(e.al_status_code(), al_code::INVALID_DC_SYNC_CONFIG);
+        program_sync0(&mut e, 1_000_000);
+        e.write(reg::AL_CONTROL, &[al::SAFE_OP | al::ERROR, 0]);
         assert_eq!(e.al_status(), al::SAFE_OP);
         e.write(reg::AL_CONTROL, &[al::OP, 0]);
         assert!(e.operational());
@@ -811,9 +1004,91 @@ mod tests {
         assert_eq!(e.al_status(), al::INIT);
     }
 
+    /// SYNC0 every `cycle_ns` from system time 0, as SOEM's `ecx_dcsync0` writes it.
+    fn program_sync0(e: &mut Esc, cycle_ns: u32) {
+        e.write(dc::reg::ACTIVATION, &[0]);
+        e.write(dc::reg::START_TIME, &0u64.to_le_bytes());
+        e.write(dc::reg::SYNC0_CYCLE, &cycle_ns.to_le_bytes());
+        e.write(
+            dc::reg::ACTIVATION,
+            &[dc::ACTIVATE_CYCLIC | dc::ACTIVATE_SYNC0],
+        );
+    }
+
+    #[test]
+    fn distributed_clock_latches_compares_and_syncs_the_outputs() {
+        let mut e = drive();
+        let c = e.dc().expect("a clock").clone();
+        assert_eq!(
+            e.u16_at(reg::FEATURES) & 0x0004,
+            0x0004,
+            "DC in the features"
+        );
+        // A write to 0x0900 latches the local receive times (port 1 closed: the last slave).
+        e.set_pass(10_000, 10_500);
+        e.write(dc::reg::RECEIVE_TIME_PORT0, &[0; 4]);
+        let mut b = [0u8; 8];
+        e.read(dc::reg::RECEIVE_TIME_UNIT, &mut b);
+        assert_eq!(u64::from_le_bytes(b), c.local(10_000));
+        e.read(dc::reg::RECEIVE_TIME_PORT0 + 4, &mut b[..4]);
+        assert_eq!(&b[..4], &[0; 4], "port 1 is open on the last slave");
+        // The offset makes system time; a read gives it as the frame passes.
+        let offset = 5_000_000_000u64.wrapping_sub(c.local(10_000));
+        e.write(dc::reg::SYSTEM_TIME_OFFSET, &offset.to_le_bytes());
+        e.set_pass(1_010_000, 1_010_500);
+        e.read(dc::reg::SYSTEM_TIME, &mut b);
+        let own = u64::from_le_bytes(b);
+        assert_eq!(own, e.system_time(1_010_000).expect("clock"));
+        // A reference time 300 ns ahead of the own copy: the difference register says so.
+        e.write(dc::reg::SYSTEM_TIME, &(own + 300).to_le_bytes());
+        let mut d = [0u8; 4];
+        e.read(dc::reg::SYSTEM_TIME_DIFF, &mut d);
+        assert_eq!(dc::diff_from_register(u32::from_le_bytes(d)), -300);
+        // The latched registers are read-only.
+        e.write(dc::reg::SYSTEM_TIME_DIFF, &[0; 4]);
+        e.read(dc::reg::SYSTEM_TIME_DIFF, &mut d);
+        assert_eq!(dc::diff_from_register(u32::from_le_bytes(d)), -300);
+        // SYNC0 latches the outputs at its events, not when they are written.
+        program_mailbox(&mut e);
+        program_sms(&mut e);
+        let start = e.system_time(2_000_000).expect("clock") + 500_000;
+        e.write(dc::reg::START_TIME, &start.to_le_bytes());
+        e.write(dc::reg::SYNC0_CYCLE, &1_000_000u32.to_le_bytes());
+        e.write(dc::reg::ACTIVATION, &[3]);
+        assert_eq!(
+            e.outputs(),
+            Some(&[][..]),
+            "nothing applied before the first event"
+        );
+        e.mem[0x1000..0x1008].copy_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8]);
+        e.dc_tick(2_000_000);
+        assert_eq!(e.outputs(), Some(&[][..]));
+        e.dc_tick(2_600_000);
+        assert_eq!(e.outputs(), Some(&[1, 2, 3, 4, 5, 6, 7, 8][..]));
+        e.mem[0x1000] = 9;
+        e.dc_tick(3_400_000);
+        assert_eq!(
+            e.outputs().map(|o| o[0]),
+            Some(1),
+            "held until the next event"
+        );
+        e.dc_tick(3_600_000);
+        assert_eq!(e.outputs().map(|o| o[0]), Some(9));
+        assert_eq!(e.dc().expect("clock").sync0_events, 2);
+        let mut st = [0u8];
+        e.read(dc::reg::SYNC0_STATUS, &mut st);
+        assert_eq!(st[0] & 1, 1);
+        e.read(dc::reg::SYNC0_STATUS, &mut st);
+        assert_eq!(st[0] & 1, 0, "cleared by reading");
+    }
+
     #[test]
     fn fmmus_map_logical_ranges_and_the_watchdog_drops_to_safe_op() {
-        let mut e = drive();
+        // Without DC: the outputs are those written, as soon as written.
+        let mut spec = crate::ethercat::drive_spec_with(crate::ethercat::DriveDefaults::HalLayout);
+        spec.dc = false;
+        spec.sync0_required = false;
+        let mut e = Esc::new(spec, true);
         program_mailbox(&mut e);
         program_sms(&mut e);
         // FMMU0: logical 0..8 -> 0x1000, write; FMMU1: logical 8..22 <- 0x1100, read.

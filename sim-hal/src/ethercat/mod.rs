@@ -30,6 +30,7 @@
 //! of other EtherTypes (passed on unanswered).
 
 pub mod coe;
+pub mod dc;
 pub mod esc;
 pub mod netns;
 pub mod sii;
@@ -114,6 +115,8 @@ pub fn drive_spec_with(defaults: DriveDefaults) -> SlaveSpec {
             start: INPUTS_AT,
             pdo: DRIVE_TXPDO,
         }),
+        dc: true,
+        sync0_required: true,
     }
 }
 
@@ -129,6 +132,8 @@ pub fn ft_spec() -> SlaveSpec {
             start: INPUTS_AT,
             pdo: FT_TXPDO,
         }),
+        dc: false,
+        sync0_required: false,
     }
 }
 
@@ -209,7 +214,7 @@ impl Segment {
                 if let Some(m) = &mut spec.mailbox {
                     m.coe.serial = *p as u32 + 1;
                 }
-                slaves.push(Esc::new(spec, !with_sensors && *p + 1 == n));
+                slaves.push(Esc::new(spec, !with_sensors && *p + 1 == n).with_clock(*p));
             }
         }
         let fts = with_sensors.then(|| {
@@ -243,7 +248,7 @@ impl Segment {
             if let Some(m) = &mut spec.mailbox {
                 m.coe.serial = p as u32 + 1;
             }
-            self.slaves[p] = Esc::new(spec, p + 1 == n);
+            self.slaves[p] = Esc::new(spec, p + 1 == n).with_clock(p);
         }
         self
     }
@@ -339,6 +344,15 @@ impl Segment {
         let ado = u16::from_le_bytes([address[2], address[3]]);
         let logical = u32::from_le_bytes(address);
         let n = self.slaves.len() as u16;
+        // When the frame passes each slave, out through port 0 and back through port 1.
+        let last = u64::from(n.saturating_sub(1));
+        for (k, s) in self.slaves.iter_mut().enumerate() {
+            let k = k as u64;
+            s.set_pass(
+                now_ns + k * dc::HOP_NS,
+                now_ns + (2 * last - k) * dc::HOP_NS,
+            );
+        }
         match command {
             cmd::NOP => adp,
             cmd::APRD | cmd::APWR | cmd::APRW | cmd::ARMW => {
@@ -454,12 +468,13 @@ impl Segment {
         Some(o)
     }
 
-    /// Runs every slave's SM watchdog at bus time `now_ns`.
+    /// Runs every slave's SM watchdog and SYNC0 unit at bus time `now_ns`.
     pub fn tick(&mut self, now_ns: u64) {
         for s in &mut self.slaves {
             if s.watchdog(now_ns) {
                 self.stats.watchdog_expiries += 1;
             }
+            s.dc_tick(now_ns);
         }
     }
 }

@@ -75,6 +75,11 @@ pub struct SlaveSpec {
     pub mailbox: Option<MailboxSpec>,
     pub outputs: Option<ProcessSm>,
     pub inputs: Option<ProcessSm>,
+    /// Whether the slave has a distributed clock ([`super::dc`]), and whether it goes to
+    /// SAFE-OP only with SYNC0 running (a drive in a cyclic synchronous mode; AL status code
+    /// 0x0030 otherwise).
+    pub dc: bool,
+    pub sync0_required: bool,
 }
 
 impl SlaveSpec {
