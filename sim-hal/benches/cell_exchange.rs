@@ -3,7 +3,11 @@
 //!
 //! - `ethercat_veth_soem`: `hal::ethercat::master::EthercatBus::exchange`, SOEM's LRW frame
 //!   of 328 bytes out through a raw socket, over a veth pair in a network namespace, answered
-//!   by the 14 emulated slaves on a thread, and back (no world step: the world runs apart);
+//!   by the 14 emulated slaves on a thread, and back (no world step: the world runs apart),
+//!   with distributed clocks: SYNC0 on the drives and the reference clock's FRMW datagram in
+//!   every frame;
+//! - `ethercat_veth_soem_no_dc`: the same on a line without distributed clocks (no FRMW), the
+//!   exchange as it was before the clocks;
 //! - `ethercat_segment_in_process`: the same frame through `Segment::process` alone, the
 //!   emulator's share of the above;
 //! - `sim_bus_iceoryx2_lockstep`: `hal::sim_bus::SimBusClient::exchange` in lockstep over
@@ -91,6 +95,27 @@ fn ethercat(c: &mut Criterion) {
         })
     });
     eprintln!("ethercat_veth_soem: {late} of {k} frames not back within 500 us");
+    if let Some(dc) = cell.bus().dc_sync() {
+        eprintln!("ethercat_veth_soem: {dc}");
+    }
+    drop(cell);
+    // The same line without clocks, the same master with them off.
+    *lock(&segment) = Segment::cell(Scaling::default()).without_dc();
+    let mut cfg = MasterConfig::sim(MASTER_IF);
+    cfg.distributed_clocks = false;
+    let mut cell = Cell::new(EthercatBus::open(cfg).expect("the line without DC reaches OP"));
+    let (mut k, mut late) = (0u64, 0u64);
+    group.bench_function("ethercat_veth_soem_no_dc", |b| {
+        b.iter(|| {
+            k += 1;
+            if cell.exchange(k).is_err() {
+                late += 1;
+            }
+            black_box(cell.inputs().drives[0][0].statusword)
+        })
+    });
+    eprintln!("ethercat_veth_soem_no_dc: {late} of {k} frames not back within 500 us");
+    drop(cell);
     let mut seg = lock(&segment).clone();
     let frame = cyclic_frame();
     let mut f = frame.clone();

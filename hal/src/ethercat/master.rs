@@ -42,8 +42,10 @@
 //! # Timing
 //! `exchange` costs one frame round trip: on a veth pair tens of microseconds; SOEM's receive
 //! spins until the frame is back or the timeout passes. Every `state_check_interval` one
-//! exchange also reads the AL states (one more round trip), and while a slave is being brought
-//! back every exchange does, plus one write per slave out of OP. It does not allocate.
+//! exchange also reads the AL states and, with distributed clocks, one drive's system time
+//! difference (two more round trips), and while a slave is being brought back every exchange
+//! does, plus one write per slave out of OP. With distributed clocks SOEM adds an FRMW
+//! datagram of the reference clock's time to every frame. It does not allocate.
 //!
 //! # Licence
 //! SOEM is GPL-2.0-only: a binary built with this feature and distributed is GPL-2.0.

@@ -253,6 +253,20 @@ impl Segment {
         self
     }
 
+    /// The line with slaves that have no distributed clock (and so need no SYNC0): a line of
+    /// simpler devices, and the DC benchmark's baseline. Call before a master opens the line.
+    #[must_use]
+    pub fn without_dc(mut self) -> Self {
+        let n = self.slaves.len();
+        for (k, s) in self.slaves.iter_mut().enumerate() {
+            let mut spec = *s.spec();
+            spec.dc = false;
+            spec.sync0_required = false;
+            *s = Esc::new(spec, k + 1 == n);
+        }
+        self
+    }
+
     /// The slaves, in wire order.
     pub fn slaves(&self) -> &[Esc] {
         &self.slaves
