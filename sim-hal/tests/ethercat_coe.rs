@@ -351,9 +351,8 @@ fn a_drive_profile_of_its_own_is_written_and_both_ends_use_its_offsets() {
         }
     }
     // One exchange each way through the new offsets: drive 4's outputs, drive 9's inputs.
-    // SYNC0 starts about 100 ms after the master set it, and the drives apply their outputs
-    // at its events: the outputs go out after the first, a tick later than the next.
-    thread::sleep(Duration::from_millis(150));
+    // The drives apply their outputs at SYNC0 events (running once `open` returns): the
+    // outputs take effect at the first event after the exchange.
     let (bus, sent) = in_netns(&ns, move || {
         let mut bus = bus;
         let mut out = BusOutputs::new(1, 0);

@@ -602,3 +602,48 @@ fn distributed_clocks_measure_the_delays_and_keep_the_drives_in_sync() {
     assert!(seg.slaves()[12].dc().is_none());
     eprintln!("{stats}");
 }
+
+/// The master at the control rate: each exchange waits for the next millisecond, as the hard
+/// loop does, so that the free-running world (one step per millisecond) and the drives'
+/// SYNC0 see one cycle per exchange.
+struct Paced {
+    bus: EthercatBus,
+    next: Instant,
+}
+
+impl hal::CellBus for Paced {
+    type Error = EthercatError;
+    fn exchange(
+        &mut self,
+        outputs: &ipc_types::bus::BusOutputs,
+        inputs: &mut BusInputs,
+    ) -> Result<(), EthercatError> {
+        self.next += Duration::from_millis(1);
+        thread::sleep(self.next.saturating_duration_since(Instant::now()));
+        self.bus.exchange(outputs, inputs)
+    }
+}
+
+/// `hal`'s drive-group conformance check, the one every backend passes, over EtherCAT frames
+/// with distributed clocks, for each arm. The F/T check is not run here: it wants a new sample
+/// at every exchange, which holds for a bus in lockstep but not for this free-running line,
+/// whose sensors sample on the world's own millisecond while the master's cycle is not aligned
+/// to it (seen: one repeated sample in 200 exchanges).
+#[test]
+fn hal_conformance_over_ethercat() {
+    let Some(ns) = netns_or_skip("conf") else {
+        return;
+    };
+    let _slaves = SlaveSide::start(&ns);
+    in_netns(&ns, || {
+        let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
+        let mut cell = Cell::new(Paced {
+            bus,
+            next: Instant::now(),
+        });
+        for arm in ArmId::ALL {
+            hal::conformance::drive_group(&mut cell, arm)
+                .unwrap_or_else(|e| panic!("drive group {arm:?} over EtherCAT: {e}"));
+        }
+    });
+}

@@ -18,7 +18,8 @@
 //!    PDOs ([`super::profile::DriveCodec`]);
 //! 5. with [`MasterConfig::distributed_clocks`], the clocks (`ecx_configdc`: propagation
 //!    delays, offsets) and SYNC0 at the control period on every drive with a clock;
-//! 6. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs).
+//! 6. SAFE-OP, then OP while process data cycles (a slave's SM watchdog needs outputs), and
+//!    with SYNC0 until its first event has passed (a drive applies no outputs before it).
 //!
 //! [`CellBus::exchange`] then writes every drive's RxPDO into the I/O map (at the codec's
 //! offsets, so any order of the objects works), sends one
@@ -220,6 +221,8 @@ impl core::fmt::Display for DcSyncStats {
 const DC_SAMPLES: usize = 4096;
 /// The system time difference register.
 const REG_DC_SYSTEM_TIME_DIFF: u16 = 0x092C;
+/// The start time of cyclic operation (the first SYNC0 event), system time.
+const REG_DC_START_TIME: u16 = 0x0990;
 
 /// An error of the EtherCAT master.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -543,6 +546,7 @@ impl EthercatBus {
         bus.ctx.write_state(0);
         bus.require_state(STATE_SAFE_OP)?;
         bus.go_operational()?;
+        bus.wait_for_sync0()?;
         bus.next_state_check = Instant::now() + bus.cfg.state_check_interval;
         Ok(bus)
     }
@@ -684,6 +688,41 @@ impl EthercatBus {
                 al_status_code: s.al_status_code(),
             })
         })
+    }
+
+    /// With SYNC0 set, cycles process data (outputs all zero) until the reference clock has
+    /// passed the first SYNC0 event of every synced drive: before it a drive applies no
+    /// outputs, and the line is not ready.
+    fn wait_for_sync0(&mut self) -> Result<(), EthercatError> {
+        let mut start = 0u64;
+        for k in 0..self.dc_stations.len() {
+            let mut b = [0u8; 8];
+            if self
+                .ctx
+                .fprd(self.dc_stations[k], REG_DC_START_TIME, &mut b)
+                == 1
+            {
+                start = start.max(u64::from_le_bytes(b));
+            }
+        }
+        if start == 0 {
+            return Ok(());
+        }
+        let deadline = Instant::now() + self.cfg.state_timeout;
+        while Instant::now() < deadline {
+            self.ctx.send_processdata();
+            self.ctx.receive_processdata(self.cfg.receive_timeout);
+            let now = self.ctx.dc_time() as u64;
+            if now > start + self.cfg.cycle.as_nanos() as u64 {
+                return Ok(());
+            }
+            std::thread::sleep(self.cfg.cycle);
+        }
+        Err(EthercatError::Layout(format!(
+            "SYNC0 did not start within {} ms (the reference clock reads {} ns, the first event is at {start} ns)",
+            self.cfg.state_timeout.as_millis(),
+            self.ctx.dc_time()
+        )))
     }
 
     /// Requests OP for every slave while process data cycles with all-zero outputs (every
