@@ -80,21 +80,9 @@ fn ethercat(c: &mut Criterion) {
     // figures do not care, shared memory is not namespaced).
     ns.enter().expect("enter the namespace");
     let bus = EthercatBus::open(MasterConfig::sim(MASTER_IF)).expect("the segment reaches OP");
-    let mut cell = Cell::new(bus);
     let mut group = c.benchmark_group("cell_exchange");
     group.measurement_time(Duration::from_secs(5));
-    let (mut k, mut late) = (0u64, 0u64);
-    group.bench_function("ethercat_veth_soem", |b| {
-        b.iter(|| {
-            k += 1;
-            // A frame later than the 500 us budget counts as lost, as in the loop.
-            if cell.exchange(k).is_err() {
-                late += 1;
-            }
-            black_box(cell.inputs().drives[0][0].statusword)
-        })
-    });
-    eprintln!("ethercat_veth_soem: {late} of {k} frames not back within 500 us");
+    let cell = bench_exchange(&mut group, "ethercat_veth_soem", Cell::new(bus));
     if let Some(dc) = cell.bus().dc_sync() {
         eprintln!("ethercat_veth_soem: {dc}");
     }
@@ -103,19 +91,12 @@ fn ethercat(c: &mut Criterion) {
     *lock(&segment) = Segment::cell(Scaling::default()).without_dc();
     let mut cfg = MasterConfig::sim(MASTER_IF);
     cfg.distributed_clocks = false;
-    let mut cell = Cell::new(EthercatBus::open(cfg).expect("the line without DC reaches OP"));
-    let (mut k, mut late) = (0u64, 0u64);
-    group.bench_function("ethercat_veth_soem_no_dc", |b| {
-        b.iter(|| {
-            k += 1;
-            if cell.exchange(k).is_err() {
-                late += 1;
-            }
-            black_box(cell.inputs().drives[0][0].statusword)
-        })
-    });
-    eprintln!("ethercat_veth_soem_no_dc: {late} of {k} frames not back within 500 us");
-    drop(cell);
+    let bus = EthercatBus::open(cfg).expect("the line without DC reaches OP");
+    drop(bench_exchange(
+        &mut group,
+        "ethercat_veth_soem_no_dc",
+        Cell::new(bus),
+    ));
     let mut seg = lock(&segment).clone();
     let frame = cyclic_frame();
     let mut f = frame.clone();
@@ -128,6 +109,27 @@ fn ethercat(c: &mut Criterion) {
     group.finish();
     stop.store(true, Ordering::Relaxed);
     let _ = server.join();
+}
+
+/// Times `cell`'s exchange as `name` and says how many frames came back late; returns the cell.
+fn bench_exchange(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    mut cell: Cell<EthercatBus>,
+) -> Cell<EthercatBus> {
+    let (mut k, mut late) = (0u64, 0u64);
+    group.bench_function(name, |b| {
+        b.iter(|| {
+            k += 1;
+            // A frame later than the 500 us budget counts as lost, as in the loop.
+            if cell.exchange(k).is_err() {
+                late += 1;
+            }
+            black_box(cell.inputs().drives[0][0].statusword)
+        })
+    });
+    eprintln!("{name}: {late} of {k} frames not back within 500 us");
+    cell
 }
 
 /// An LRW frame shaped as SOEM's cyclic one for this cell: outputs 0..96, inputs 96..328.

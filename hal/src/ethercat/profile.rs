@@ -145,20 +145,10 @@ pub fn parse_entry(s: &str) -> Result<MappingEntry, ProfileError> {
         [i, s, b] => (i, s, Some(b)),
         _ => return Err(bad("not index:subindex[:bits]")),
     };
-    let hex = index
-        .trim()
-        .strip_prefix("0x")
-        .or_else(|| index.trim().strip_prefix("0X"))
-        .ok_or_else(|| bad("the index must be hexadecimal with 0x"))?;
-    let index =
-        u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
+    let ObjectAddr { index, sub } = index_sub(index, sub).map_err(bad)?;
     if index == 0 {
         return Err(bad("index 0 is a gap: write \"pad:BITS\""));
     }
-    let sub = sub
-        .trim()
-        .parse::<u8>()
-        .map_err(|_| bad("the subindex must be 0..=255 (decimal)"))?;
     let bits = match (bits, drive_object(index)) {
         (Some(b), _) => bits_of(b)?,
         (None, Some(o)) if sub == 0 => o.data_type.pdo_bits().map_or(0, |b| b as u8),
@@ -181,17 +171,22 @@ pub fn parse_object(s: &str) -> Result<ObjectAddr, ProfileError> {
         why: why.to_owned(),
     };
     let (index, sub) = s.split_once(':').ok_or_else(|| bad("not index:subindex"))?;
+    index_sub(index, sub).map_err(bad)
+}
+
+/// The index (hexadecimal with 0x) and subindex (decimal) of an entry or object string, or
+/// what is wrong with them.
+fn index_sub(index: &str, sub: &str) -> Result<ObjectAddr, &'static str> {
     let hex = index
         .trim()
         .strip_prefix("0x")
         .or_else(|| index.trim().strip_prefix("0X"))
-        .ok_or_else(|| bad("the index must be hexadecimal with 0x"))?;
-    let index =
-        u16::from_str_radix(hex, 16).map_err(|_| bad("the index is not a 16-bit hex number"))?;
+        .ok_or("the index must be hexadecimal with 0x")?;
+    let index = u16::from_str_radix(hex, 16).map_err(|_| "the index is not a 16-bit hex number")?;
     let sub = sub
         .trim()
         .parse::<u8>()
-        .map_err(|_| bad("the subindex must be 0..=255 (decimal)"))?;
+        .map_err(|_| "the subindex must be 0..=255 (decimal)")?;
     Ok(ObjectAddr::new(index, sub))
 }
 
