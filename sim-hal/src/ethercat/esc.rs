@@ -3,12 +3,12 @@
 //!
 //! What is emulated is what a master touches while it configures and cycles a slave (docs/design.md
 //! section 7): plain memory for every register it writes (station address, FMMUs, sync
-//! managers, DC registers: DC itself is not offered, feature bit 2 is clear), the read-only
-//! identity and link registers, EEPROM reads through 0x0502..0x050F (8 bytes per read, never
-//! busy), AL control to AL status with the standard's transition rules and status codes, FMMUs
-//! that map byte-aligned logical ranges onto the sync managers' memory, and for a slave with a
-//! mailbox the SM0/SM1 mailbox sync managers with CoE behind them ([`super::coe`]).
-//! Bit-granular FMMUs and DC are not emulated.
+//! managers), the read-only identity and link registers, EEPROM reads through 0x0502..0x050F
+//! (8 bytes per read, never busy), AL control to AL status with the standard's transition
+//! rules and status codes, FMMUs that map byte-aligned logical ranges onto the sync managers'
+//! memory, for a slave with a mailbox the SM0/SM1 mailbox sync managers with CoE behind them
+//! ([`super::coe`]), and for a slave with a distributed clock its DC registers and SYNC0
+//! ([`super::dc`]; feature bits 2 and 3 set). Bit-granular FMMUs are not emulated.
 //!
 //! # Mailbox (ETG.1000.4 6.7.2)
 //! SM0 is the master's write mailbox, SM1 its read mailbox, both as the master programmed

@@ -25,9 +25,13 @@
 //! CoE in PRE-OP, and each drive's process image follows what was written
 //! ([`coe::DriveOd::codec`]). The sensors have no mailbox.
 //!
+//! The drives have distributed clocks ([`dc`]): a frame passes each slave 120 ns after the
+//! one before, the clocks drift, follow the reference's time the master distributes, and
+//! SYNC0 latches the outputs a drive applies; without SYNC0 a drive refuses SAFE-OP.
+//!
 //! Not emulated: mailbox protocols other than CoE SDOs (no SDO information, emergency,
-//! complete access, FoE, EoE), distributed clocks, bit-granular FMMUs, redundancy, and frames
-//! of other EtherTypes (passed on unanswered).
+//! complete access, FoE, EoE), bit-granular FMMUs, redundancy, SYNC1, and frames of other
+//! EtherTypes (passed on unanswered).
 
 pub mod coe;
 pub mod dc;
