@@ -603,47 +603,79 @@ fn distributed_clocks_measure_the_delays_and_keep_the_drives_in_sync() {
     eprintln!("{stats}");
 }
 
-/// The master at the control rate: each exchange waits for the next millisecond, as the hard
-/// loop does, so that the free-running world (one step per millisecond) and the drives'
-/// SYNC0 see one cycle per exchange.
-struct Paced {
+/// The master and the world in lockstep over real frames, as the sim bus's conformance test
+/// runs them: after every exchange the world takes the outputs the frame wrote, steps once,
+/// samples, and the inputs wait in the slaves for the next frame. A line without distributed
+/// clocks (the drives apply outputs as written): the checks count cycles, and a free-running
+/// world would step as the scheduler pleases.
+struct Lockstep {
     bus: EthercatBus,
-    next: Instant,
+    segment: SharedSegment,
+    world: World<sim_hal::contact::SpringContact>,
+    sampled: BusInputs,
+    t_ns: u64,
 }
 
-impl hal::CellBus for Paced {
+impl hal::CellBus for Lockstep {
     type Error = EthercatError;
     fn exchange(
         &mut self,
         outputs: &ipc_types::bus::BusOutputs,
         inputs: &mut BusInputs,
     ) -> Result<(), EthercatError> {
-        self.next += Duration::from_millis(1);
-        thread::sleep(self.next.saturating_duration_since(Instant::now()));
-        self.bus.exchange(outputs, inputs)
+        let result = self.bus.exchange(outputs, inputs);
+        self.t_ns += 1_000_000;
+        let mut seg = lock(&self.segment);
+        let applied = seg.take_outputs(self.t_ns);
+        self.world.step(applied.as_ref());
+        self.world.sample(&mut self.sampled);
+        seg.set_inputs(&self.sampled);
+        result
     }
 }
 
-/// `hal`'s drive-group conformance check, the one every backend passes, over EtherCAT frames
-/// with distributed clocks, for each arm. The F/T check is not run here: it wants a new sample
-/// at every exchange, which holds for a bus in lockstep but not for this free-running line,
-/// whose sensors sample on the world's own millisecond while the master's cycle is not aligned
-/// to it (seen: one repeated sample in 200 exchanges).
+/// `hal`'s conformance checks, the ones every backend passes, over EtherCAT frames on the veth
+/// pair: the drive group of each arm and its F/T sensor.
 #[test]
 fn hal_conformance_over_ethercat() {
     let Some(ns) = netns_or_skip("conf") else {
         return;
     };
-    let _slaves = SlaveSide::start(&ns);
-    in_netns(&ns, || {
-        let bus = EthercatBus::open(master(MASTER_IF)).expect("OP");
-        let mut cell = Cell::new(Paced {
+    let segment: SharedSegment =
+        Arc::new(Mutex::new(Segment::cell(Scaling::default()).without_dc()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let (ns, segment, stop) = (Arc::clone(&ns), Arc::clone(&segment), Arc::clone(&stop));
+        thread::spawn(move || {
+            ns.enter().expect("enter the namespace");
+            let socket = RawSocket::open(SLAVE_IF).expect("raw socket on the slave end");
+            serve(&socket, &segment, Instant::now(), &stop).expect("serve frames");
+        })
+    };
+    let seg = Arc::clone(&segment);
+    in_netns(&ns, move || {
+        let mut cfg = master(MASTER_IF);
+        cfg.distributed_clocks = false;
+        let bus = EthercatBus::open(cfg).expect("OP");
+        let world = World::with_spring_contact(WorldConfig::default()).expect("world");
+        // The world's state is in the slaves before the first frame reads them.
+        let mut sampled = BusInputs::new(0, 0);
+        world.sample(&mut sampled);
+        lock(&seg).set_inputs(&sampled);
+        let mut cell = Cell::new(Lockstep {
             bus,
-            next: Instant::now(),
+            segment: seg,
+            world,
+            sampled,
+            t_ns: 0,
         });
         for arm in ArmId::ALL {
             hal::conformance::drive_group(&mut cell, arm)
                 .unwrap_or_else(|e| panic!("drive group {arm:?} over EtherCAT: {e}"));
+            hal::conformance::force_torque(&mut cell, arm, 0.2)
+                .unwrap_or_else(|e| panic!("F/T {arm:?} over EtherCAT: {e}"));
         }
     });
+    stop.store(true, Ordering::Relaxed);
+    server.join().expect("frame server");
 }
