@@ -2,7 +2,7 @@
 //! `ecx_contextt` points into, and safe calls for what [`super::master`] needs.
 //!
 //! `ethercat-soem-ctx` wraps the same context but exposes neither raw register access
-//! (`ecx_FPRD`/`ecx_FPWR`: distributed-clock and SYNC0 registers, diagnostics) nor
+//! (`ecx_FPRD`: distributed-clock registers, diagnostics) nor
 //! `ecx_dcsync0`, `ecx_reconfig_slave` or `ecx_recover_slave`; this one does, and nothing
 //! more than the master uses.
 //!
@@ -307,24 +307,6 @@ impl Soem {
                 ado,
                 len,
                 buf.as_mut_ptr().cast(),
-                TIMEOUT_RET_US,
-            )
-        }
-    }
-
-    /// `ecx_FPWR` of `data` at register `ado` of station `station`; returns the working
-    /// counter.
-    pub fn fpwr(&mut self, station: u16, ado: u16, data: &[u8]) -> i32 {
-        let mut copy = data.to_vec();
-        let len = u16::try_from(copy.len()).unwrap_or(u16::MAX);
-        // SAFETY: `copy` is valid for `len` bytes; SOEM only reads it.
-        unsafe {
-            sys::ecx_FPWR(
-                self.ctx.port,
-                station,
-                ado,
-                len,
-                copy.as_mut_ptr().cast(),
                 TIMEOUT_RET_US,
             )
         }

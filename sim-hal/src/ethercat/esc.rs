@@ -235,9 +235,11 @@ impl Esc {
         };
         let fired = self.dc.as_mut().map_or(0, |c| c.due_sync0(system, cycle));
         if fired > 0 {
-            let live = self.live_outputs().map(<[u8]>::to_vec).unwrap_or_default();
-            self.latched.clear();
-            self.latched.extend_from_slice(&live);
+            // Reuses the latch's buffer: no allocation once it has held one image.
+            let mut latched = std::mem::take(&mut self.latched);
+            latched.clear();
+            latched.extend_from_slice(self.live_outputs().unwrap_or(&[]));
+            self.latched = latched;
             let s = self.mem[usize::from(dc::reg::SYNC0_STATUS)] | 1;
             self.put_u8(dc::reg::SYNC0_STATUS, s);
         }
